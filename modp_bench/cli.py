@@ -1,0 +1,248 @@
+"""The ``modp-bench`` command line: a thin typer app. Each command parses options and calls one function.
+
+Heavy imports (torch, mani_skill) happen inside the commands so ``modp-bench --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from functools import wraps
+from pathlib import Path
+from typing import Any
+
+import typer
+
+from .errors import BenchError
+from .runtime import configure
+
+configure()
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    help="Benchmark compositional generalization of cross-embodiment policies (MoDP vs HPT).",
+)
+
+
+def _user_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Turn a BenchError into one line on stderr and exit status 2."""
+
+    @wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except BenchError as exc:
+            typer.secho(f"error: {exc}", fg=typer.colors.RED, err=True)
+            raise typer.Exit(code=2) from None
+
+    return wrapper
+
+
+def command(*args: Any, **kwargs: Any) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    def deco(fn: Callable[..., Any]) -> Callable[..., Any]:
+        return app.command(*args, **kwargs)(_user_errors(fn))
+
+    return deco
+
+
+GRID_OPT = typer.Option(None, "--grid", help="Grid YAML (default: the packaged 5x5 grid).")
+
+
+@command()
+def doctor(grid: Path | None = GRID_OPT) -> None:
+    """Check the installation: python, torch, Vulkan, ManiSkill, assets per agent, MetaWorld."""
+    from .doctor import run_doctor
+
+    raise typer.Exit(code=run_doctor(grid))
+
+
+@command("grid")
+def grid_cmd(
+    grid: Path | None = GRID_OPT,
+    check: bool = typer.Option(False, "--check", help="Build, reset and step every cell; report pass/fail."),
+    json_out: bool = typer.Option(False, "--json", help="Print JSON instead of tables."),
+    cells: str = typer.Option("all", "--cells", help="Cells to check: all, or a1:e4,a2:* ..."),
+    steps: int = typer.Option(5, "--steps", help="Steps per cell for --check."),
+) -> None:
+    """Show the 5x5 grid (agents, envs, per-cell dims and control mode); --check builds every cell."""
+    from .grid.show import show_grid
+
+    raise typer.Exit(code=show_grid(grid, check=check, as_json=json_out, cells=cells, steps=steps))
+
+
+@command("make-splits")
+def make_splits(
+    protocol: str = typer.Option("canonical", "--protocol", help="paper | canonical"),
+    seed: int = typer.Option(0, "--seed"),
+    out: Path = typer.Option(Path("splits"), "--out"),
+    force: bool = typer.Option(False, "--force", help="Overwrite split files that differ."),
+    grid: Path | None = GRID_OPT,
+) -> None:
+    """Write one split YAML per evaluation group (Table 2 / Definition 1)."""
+    from .splits import make_splits_cmd
+
+    make_splits_cmd(protocol=protocol, seed=seed, out=out, force=force, grid_path=grid)
+
+
+@command("check-splits")
+def check_splits(
+    files: list[Path] = typer.Argument(..., help="Split YAML files."),
+    grid: Path | None = GRID_OPT,
+) -> None:
+    """Validate split files against Definition 1; report the paper's inconsistencies as warnings."""
+    from .splits import check_splits_cmd
+
+    raise typer.Exit(code=check_splits_cmd(files, grid_path=grid))
+
+
+@command()
+def experts(
+    cells: str = typer.Option("all", "--cells"),
+    episodes: int = typer.Option(50, "--episodes"),
+    out: Path = typer.Option(Path("results"), "--out"),
+    workers: int = typer.Option(1, "--workers"),
+    grid: Path | None = GRID_OPT,
+) -> None:
+    """Run the scripted expert in each cell; write results/experts.md and experts.csv."""
+    from .experts.report import experts_cmd
+
+    experts_cmd(cells=cells, episodes=episodes, out=out, workers=workers, grid_path=grid)
+
+
+@command()
+def collect(
+    suite: str = typer.Option("grid", "--suite", help="grid | metaworld"),
+    cells: str = typer.Option("all", "--cells", help="grid suite: cells"),
+    tasks: str = typer.Option("mt21", "--tasks", help="metaworld suite: mt21 or name,name"),
+    episodes: int = typer.Option(None, "--episodes", help="Successful demos per cell/task."),
+    workers: int = typer.Option(1, "--workers"),
+    out: Path = typer.Option(None, "--out", help="Default data/demos (grid) or data/metaworld."),
+    grid: Path | None = GRID_OPT,
+) -> None:
+    """Collect N successful scripted demonstrations per cell (ManiSkill trajectory format), resumably."""
+    if suite == "grid":
+        from .data.collect import collect_cmd
+
+        collect_cmd(cells=cells, episodes=episodes, workers=workers, out=out, grid_path=grid)
+    elif suite == "metaworld":
+        from .metaworld_suite.collect import collect_cmd as mw_collect
+
+        mw_collect(tasks=tasks, episodes=episodes, workers=workers, out=out)
+    else:
+        raise BenchError(f"unknown suite {suite!r} (known: grid, metaworld)", None, "--suite")
+
+
+def _parse_sets(values: list[str]) -> dict[str, str]:
+    out = {}
+    for v in values:
+        if "=" not in v:
+            raise BenchError(f"{v!r} is not KEY=VALUE", None, "--set")
+        k, val = v.split("=", 1)
+        out[k.strip()] = val.strip()
+    return out
+
+
+@command()
+def run(
+    method: str = typer.Option(..., "--method", help="hpt | modp | expert | oracle | modp-no-... (baselines/)"),
+    group: str = typer.Option("cross-domain", "--group", help="in-domain | cross-agent | cross-env | cross-domain"),
+    suite: str = typer.Option("grid", "--suite", help="grid | metaworld"),
+    protocol: str = typer.Option("canonical", "--protocol"),
+    seed: int = typer.Option(0, "--seed"),
+    profile: str = typer.Option("quick", "--profile", help="quick (2-core CPU) | paper (GPU)"),
+    steps: int = typer.Option(None, "--steps", help="Override training steps."),
+    episodes: int = typer.Option(30, "--episodes", help="Evaluation episodes per held-out cell/task."),
+    out: Path = typer.Option(None, "--out", help="Default results/runs (grid) or results/metaworld/runs."),
+    demos: Path = typer.Option(None, "--demos", help="Demonstrations folder."),
+    splits_dir: Path = typer.Option(Path("splits"), "--splits"),
+    init: Path = typer.Option(None, "--init", help="Load a pretrained HPT trunk from a local checkpoint."),
+    freeze_trunk: bool = typer.Option(False, "--freeze-trunk"),
+    sets: list[str] = typer.Option([], "--set", help="Config override, e.g. modp.num_prototypes=4"),
+    device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
+    tasks: str = typer.Option("mt21", "--tasks", help="metaworld suite: mt21 or name,name"),
+    grid: Path | None = GRID_OPT,
+) -> None:
+    """Train a method on a split's training cells and evaluate it on the held-out cells."""
+    from .run import run_cmd
+
+    run_cmd(
+        method=method,
+        group=group,
+        suite=suite,
+        protocol=protocol,
+        seed=seed,
+        profile=profile,
+        steps=steps,
+        episodes=episodes,
+        out=out,
+        demos=demos,
+        splits_dir=splits_dir,
+        init=init,
+        freeze_trunk=freeze_trunk,
+        overrides=_parse_sets(sets),
+        device=device,
+        tasks=tasks,
+        grid_path=grid,
+    )
+
+
+@command()
+def sweep(
+    protocol: str = typer.Option("canonical", "--protocol"),
+    groups: str = typer.Option("all", "--groups"),
+    methods: str = typer.Option("hpt,modp", "--methods"),
+    seeds: str = typer.Option("0,1,2", "--seeds"),
+    workers: int = typer.Option(1, "--workers"),
+    backend: str = typer.Option("local", "--backend", help="local | ray"),
+    address: str = typer.Option(None, "--address", help="Ray cluster address (backend ray)."),
+    profile: str = typer.Option("quick", "--profile"),
+    episodes: int = typer.Option(30, "--episodes"),
+    out: Path = typer.Option(Path("results/runs"), "--out"),
+    sets: list[str] = typer.Option([], "--set"),
+) -> None:
+    """Run every (group, method, seed) not already complete, each in its own process."""
+    from .sweep import sweep_cmd
+
+    sweep_cmd(
+        protocol=protocol,
+        groups=groups,
+        methods=methods,
+        seeds=seeds,
+        workers=workers,
+        backend=backend,
+        address=address,
+        profile=profile,
+        episodes=episodes,
+        out=out,
+        overrides=_parse_sets(sets),
+    )
+
+
+@command()
+def report(
+    suite: str = typer.Option("grid", "--suite", help="grid | metaworld"),
+    runs: Path = typer.Option(None, "--runs", help="Default results/runs (grid) or results/metaworld/runs."),
+    out: Path = typer.Option(None, "--out", help="Default results/ (grid) or results/metaworld/."),
+) -> None:
+    """Write leaderboard.md/.csv/.json and PNG charts from finished runs (Table 2/3, or Table 1)."""
+    from .report import report_cmd
+
+    report_cmd(suite=suite, runs=runs, out=out)
+
+
+@command()
+def bench(
+    what: str = typer.Argument("train", help="train (steps/s per model size) | modp (MoDP step-cost bars)"),
+    steps: int = typer.Option(20, "--steps"),
+    out: Path = typer.Option(Path("results"), "--out"),
+) -> None:
+    """Micro-benchmarks (not tests): training steps/s per model size, MoDP routing costs."""
+    from .benchmarks import bench_cmd
+
+    bench_cmd(what=what, steps=steps, out=out)
+
+
+def main() -> None:  # pragma: no cover - console entry for `python -m modp_bench`
+    app(sys.argv[1:])

@@ -1,0 +1,80 @@
+# The 5x5 compositional grid of MoDP (paper Section 5.2, Fig. 5). One file, loaded by modp_bench.grid.config.
+# Agents a1..a5 = paper alpha1..alpha5; environments e1..e5 = paper epsilon1..epsilon5.
+# Agent and environment *domains* are the blocks used by the canonical split protocol (docs/splits.md).
+name: modp-5x5
+control_mode: pd_ee_delta_pose   # one control mode for every cell: shared action semantics (docs/grid.md)
+sim_backend: physx_cpu
+
+agents:
+  a1:
+    robot_uid: fetch_a1
+    base_uid: fetch
+    family: fetch
+    domain: fetch
+    description: Fetch, stock arm joint ranges (widest variant)
+    # [low, high] in radians; joints not listed keep the URDF limits. Roll joints are unbounded upstream.
+    joint_limits: {}
+  a2:
+    robot_uid: fetch_a2
+    base_uid: fetch
+    family: fetch
+    domain: fetch
+    description: Fetch, pan/shoulder-lift/elbow/wrist-flex narrowed to 85% of stock range
+    joint_limits:
+      shoulder_pan_joint: [-1.3648, 1.3648]
+      shoulder_lift_joint: [-1.0162, 1.3132]
+      elbow_flex_joint: [-1.9134, 1.9134]
+      wrist_flex_joint: [-1.836, 1.836]
+  a3:
+    robot_uid: fetch_a3
+    base_uid: fetch
+    family: fetch
+    domain: fetch
+    description: Fetch, pan/shoulder-lift/elbow/wrist-flex narrowed to 75% of stock range
+    joint_limits:
+      shoulder_pan_joint: [-1.2042, 1.2042]
+      shoulder_lift_joint: [-0.8786, 1.1756]
+      elbow_flex_joint: [-1.6883, 1.6883]
+      wrist_flex_joint: [-1.62, 1.62]
+  a4:
+    robot_uid: xarm6_robotiq
+    family: xarm6
+    domain: fixed-arm
+    description: UFactory xArm6 with a Robotiq 2F-85 gripper
+  a5:
+    robot_uid: panda
+    family: panda
+    domain: fixed-arm
+    description: Franka Emika Panda
+
+envs:
+  e1:
+    env_id: ModpDrawer-v1
+    domain: drawer
+    max_episode_steps: 100
+    description: Drawer opening, style A (wide drawer, bar handle), cabinet facing the robot
+    kwargs: {style: A, yaw_deg: 0.0}
+  e2:
+    env_id: ModpDrawer-v1
+    domain: drawer
+    max_episode_steps: 100
+    description: Drawer opening, style B (small drawer, knob)
+    kwargs: {style: B, yaw_deg: 0.0}
+  e3:
+    env_id: ModpDrawer-v1
+    domain: drawer
+    max_episode_steps: 100
+    description: Drawer opening, style C (medium drawer, short bar), cabinet yawed 25 degrees
+    kwargs: {style: C, yaw_deg: 25.0}
+  e4:
+    env_id: ModpPushCube-v1
+    domain: tabletop
+    max_episode_steps: 100
+    description: PushCube-v1 (ManiSkill3), every robot placed at the table
+    kwargs: {}
+  e5:
+    env_id: ModpPlaceSphere-v1
+    domain: tabletop
+    max_episode_steps: 100
+    description: PlaceSphere-v1 (ManiSkill3), every robot placed at the table
+    kwargs: {}

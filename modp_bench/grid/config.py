@@ -1,0 +1,192 @@
+"""Typed loader for the grid YAML (``modp_bench/configs/grid.yaml``).
+
+The grid is data: agents, environments and their domains live in the YAML, and no code hard-codes cells.
+Every validation failure raises :class:`~modp_bench.errors.BenchError` naming the file and the field.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from ..errors import BenchError
+from ..runtime import PACKAGE_ROOT
+
+DEFAULT_GRID = PACKAGE_ROOT / "configs" / "grid.yaml"
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    id: str
+    robot_uid: str
+    family: str
+    domain: str
+    description: str = ""
+    base_uid: str | None = None
+    joint_limits: dict[str, tuple[float, float]] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    id: str
+    env_id: str
+    domain: str
+    max_episode_steps: int
+    description: str = ""
+    kwargs: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Grid:
+    name: str
+    control_mode: str
+    sim_backend: str
+    agents: dict[str, AgentSpec]
+    envs: dict[str, EnvSpec]
+    source: str = ""
+
+    @property
+    def cells(self) -> list[tuple[str, str]]:
+        return [(a, e) for a in self.agents for e in self.envs]
+
+    def agent_domains(self) -> dict[str, list[str]]:
+        return _blocks({a.id: a.domain for a in self.agents.values()})
+
+    def env_domains(self) -> dict[str, list[str]]:
+        return _blocks({e.id: e.domain for e in self.envs.values()})
+
+    def hash(self) -> str:
+        """A short content hash: runs and splits made from different grids are never mixed."""
+        payload = {
+            "control_mode": self.control_mode,
+            "agents": {k: asdict(v) for k, v in sorted(self.agents.items())},
+            "envs": {k: asdict(v) for k, v in sorted(self.envs.items())},
+        }
+        return hashlib.sha256(json.dumps(payload, sort_keys=True, default=list).encode()).hexdigest()[:12]
+
+    def check_agent(self, agent: str, where: str = "agent") -> AgentSpec:
+        if agent not in self.agents:
+            raise BenchError(f"unknown agent {agent!r} (known: {', '.join(self.agents)})", self.source, where)
+        return self.agents[agent]
+
+    def check_env(self, env: str, where: str = "env") -> EnvSpec:
+        if env not in self.envs:
+            raise BenchError(f"unknown env {env!r} (known: {', '.join(self.envs)})", self.source, where)
+        return self.envs[env]
+
+    def parse_cells(self, text: str, where: str = "--cells") -> list[tuple[str, str]]:
+        """Parse ``all`` or ``a1:e4,a2:e5`` (``a1:*`` and ``*:e4`` allowed) into cells of this grid."""
+        if text.strip() in ("all", "*"):
+            return self.cells
+        out: list[tuple[str, str]] = []
+        for item in [t.strip() for t in text.split(",") if t.strip()]:
+            if ":" not in item:
+                raise BenchError(f"cell {item!r} is not AGENT:ENV (e.g. a1:e4)", None, where)
+            a, e = item.split(":", 1)
+            agents = list(self.agents) if a == "*" else [self.check_agent(a, where).id]
+            envs = list(self.envs) if e == "*" else [self.check_env(e, where).id]
+            out += [(x, y) for x in agents for y in envs if (x, y) not in out]
+        if not out:
+            raise BenchError("no cells given", None, where)
+        return out
+
+
+def cell_key(agent: str, env: str) -> str:
+    """The string form of a cell used in file names and JSON keys: ``a1:e4``."""
+    return f"{agent}:{env}"
+
+
+def _blocks(mapping: dict[str, str]) -> dict[str, list[str]]:
+    out: dict[str, list[str]] = {}
+    for item, dom in mapping.items():
+        out.setdefault(dom, []).append(item)
+    return out
+
+
+def _req(d: dict, key: str, typ: type | tuple[type, ...], file: str, where: str) -> Any:
+    if not isinstance(d, dict) or key not in d:
+        raise BenchError("missing required field", file, f"{where}.{key}")
+    v = d[key]
+    if not isinstance(v, typ):
+        name = typ.__name__ if isinstance(typ, type) else "/".join(t.__name__ for t in typ)
+        raise BenchError(f"expected {name}, got {type(v).__name__}", file, f"{where}.{key}")
+    return v
+
+
+def load_yaml(path: str | Path) -> Any:
+    """``yaml.safe_load`` with a one-line error naming the file on any parse failure."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise BenchError(f"cannot read ({exc.strerror})", path) from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}" if mark is not None else None
+        raise BenchError(f"malformed YAML ({getattr(exc, 'problem', None) or exc})", path, where) from None
+
+
+def load_grid(path: str | Path | None = None) -> Grid:
+    """Load and validate a grid YAML. ``None`` loads the packaged default grid."""
+    path = Path(path) if path is not None else DEFAULT_GRID
+    file = str(path)
+    raw = load_yaml(path)
+    if not isinstance(raw, dict):
+        raise BenchError("top level must be a mapping", file)
+    agents_raw = _req(raw, "agents", dict, file, "grid")
+    envs_raw = _req(raw, "envs", dict, file, "grid")
+    agents: dict[str, AgentSpec] = {}
+    for aid, a in agents_raw.items():
+        w = f"agents.{aid}"
+        limits = a.get("joint_limits") or {} if isinstance(a, dict) else {}
+        if not isinstance(limits, dict):
+            raise BenchError("expected a mapping joint -> [low, high]", file, f"{w}.joint_limits")
+        parsed: dict[str, tuple[float, float]] = {}
+        for joint, lim in limits.items():
+            ok = isinstance(lim, (list, tuple)) and len(lim) == 2 and all(isinstance(x, (int, float)) for x in lim)
+            if not ok or lim[0] >= lim[1]:
+                raise BenchError("expected [low, high] with low < high", file, f"{w}.joint_limits.{joint}")
+            parsed[joint] = (float(lim[0]), float(lim[1]))
+        agents[str(aid)] = AgentSpec(
+            id=str(aid),
+            robot_uid=_req(a, "robot_uid", str, file, w),
+            family=_req(a, "family", str, file, w),
+            domain=_req(a, "domain", str, file, w),
+            description=str(a.get("description", "")),
+            base_uid=a.get("base_uid"),
+            joint_limits=parsed,
+        )
+    envs: dict[str, EnvSpec] = {}
+    for eid, e in envs_raw.items():
+        w = f"envs.{eid}"
+        steps = _req(e, "max_episode_steps", int, file, w)
+        if steps <= 0:
+            raise BenchError("must be positive", file, f"{w}.max_episode_steps")
+        kwargs = e.get("kwargs") or {}
+        if not isinstance(kwargs, dict):
+            raise BenchError("expected a mapping", file, f"{w}.kwargs")
+        envs[str(eid)] = EnvSpec(
+            id=str(eid),
+            env_id=_req(e, "env_id", str, file, w),
+            domain=_req(e, "domain", str, file, w),
+            max_episode_steps=steps,
+            description=str(e.get("description", "")),
+            kwargs=dict(kwargs),
+        )
+    if not agents or not envs:
+        raise BenchError("a grid needs at least one agent and one env", file, "grid")
+    return Grid(
+        name=str(raw.get("name", path.stem)),
+        control_mode=_req(raw, "control_mode", str, file, "grid"),
+        sim_backend=str(raw.get("sim_backend", "physx_cpu")),
+        agents=agents,
+        envs=envs,
+        source=file,
+    )

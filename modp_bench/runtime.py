@@ -1,0 +1,31 @@
+"""Process-wide runtime setup: where ManiSkill finds its assets, headless defaults.
+
+Call :func:`configure` before importing ``mani_skill``. Order of precedence for assets
+(see README): ``MS_ASSET_DIR`` if set; else the project-local copy ``<repo>/.maniskill`` made by
+``scripts/setup.sh`` from ``../shared/maniskill_assets``; else ManiSkill downloads what it needs itself.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+PACKAGE_ROOT = Path(__file__).resolve().parent
+
+
+def configure() -> None:
+    """Set the environment variables ManiSkill reads at import time (idempotent)."""
+    if "MS_ASSET_DIR" not in os.environ:
+        local = REPO_ROOT / ".maniskill"
+        if (local / "data").is_dir():
+            os.environ["MS_ASSET_DIR"] = str(local)
+    os.environ.setdefault("MS_SKIP_ASSET_DOWNLOAD_PROMPT", "1")
+    # Our policies and experts are single-threaded per env; keep torch from oversubscribing 2 cores.
+    os.environ.setdefault("OMP_NUM_THREADS", os.environ.get("MODP_THREADS", "2"))
+
+
+def asset_dir() -> Path:
+    """The ManiSkill asset root in use (after :func:`configure`)."""
+    configure()
+    return Path(os.environ.get("MS_ASSET_DIR", Path.home() / ".maniskill"))
