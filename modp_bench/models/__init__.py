@@ -1,0 +1,1 @@
+"""Policies: HPT (baseline) and MoDP (AEPD + PPD + DPR)."""
