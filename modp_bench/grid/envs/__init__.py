@@ -1,0 +1,5 @@
+"""Grid environments; importing this package registers ModpDrawer-v1, ModpPushCube-v1, ModpPlaceSphere-v1."""
+
+from . import tabletop  # noqa: F401
+
+__all__ = ["tabletop"]

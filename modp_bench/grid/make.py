@@ -1,0 +1,104 @@
+"""Build the ManiSkill env of one grid cell and split its observation (docs/architecture.md, "Cells").
+
+Importing this module registers the grid's robots (:mod:`.agents`) and envs (:mod:`.envs`).
+
+The observation split follows the stems of HPT/MoDP (paper Sec. 3, Eq. 1-2): a stem per agent reads the
+*agent part* (proprioception) and a stem per environment reads the *env part* (task state).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from ..errors import BenchError
+from ..runtime import configure
+from .config import Grid, cell_key
+
+configure()
+
+from mani_skill.utils.registration import REGISTERED_ENVS  # noqa: E402
+
+from . import envs as _envs  # noqa: E402,F401  (registers the env ids)
+from .agents import register_grid_agents  # noqa: E402
+
+#: Keys of ``obs["extra"]`` that belong to the agent part.
+AGENT_EXTRA_KEYS = ("tcp_pose",)
+
+_DIMS: dict[tuple[str, str, str], dict[str, int]] = {}
+
+
+def make_cell_env(grid: Grid, agent: str, env: str, **kw: Any) -> gym.Env:
+    """The gymnasium env of cell ``(agent, env)``: ``num_envs=1``, the grid's sim backend and control mode,
+    ``obs_mode="state_dict"``, ``max_episode_steps`` and kwargs from the grid.
+
+    ``kw`` overrides or extends the ``gym.make`` arguments (e.g. ``render_mode``, ``reward_mode``, or a task
+    kwarg such as ``style``).
+    """
+    a = grid.check_agent(agent)
+    e = grid.check_env(env)
+    register_grid_agents(grid)
+    if e.env_id not in REGISTERED_ENVS:
+        raise BenchError(f"{e.env_id!r} is not a registered ManiSkill env", grid.source, f"envs.{env}.env_id")
+    args: dict[str, Any] = dict(
+        robot_uids=a.robot_uid,
+        num_envs=1,
+        sim_backend=grid.sim_backend,
+        control_mode=grid.control_mode,
+        obs_mode="state_dict",
+        max_episode_steps=e.max_episode_steps,
+        render_mode=None,
+    )
+    args.update(e.kwargs)
+    args.update(kw)
+    try:
+        return gym.make(e.env_id, **args)
+    except TypeError as exc:  # an unknown kwarg in the grid YAML
+        raise BenchError(f"cannot build {e.env_id} ({exc})", grid.source, f"envs.{env}.kwargs") from None
+
+
+def _flat(x: Any) -> np.ndarray:
+    if hasattr(x, "detach"):
+        x = x.detach().cpu().numpy()
+    x = np.asarray(x, dtype=np.float32)
+    # num_envs=1: drop the batch axis; scalars (e.g. a bool flag) become one entry.
+    if x.ndim >= 1 and x.shape[0] == 1:
+        x = x[0]
+    return x.reshape(-1)
+
+
+def split_obs(obs: dict) -> tuple[np.ndarray, np.ndarray]:
+    """``(agent_vec, env_vec)``, float32 1-D, from a ``state_dict`` observation of a ``num_envs=1`` env.
+
+    agent part = ``obs["agent"]`` (qpos, qvel, in that order) + ``obs["extra"]["tcp_pose"]``;
+    env part = every other entry of ``obs["extra"]``, flattened in the env's key order.
+    """
+    agent_parts = [_flat(v) for v in obs["agent"].values()]
+    extra = obs.get("extra", {})
+    agent_parts += [_flat(extra[k]) for k in AGENT_EXTRA_KEYS if k in extra]
+    env_parts = [_flat(v) for k, v in extra.items() if k not in AGENT_EXTRA_KEYS]
+    empty = np.zeros(0, np.float32)
+    return (
+        np.concatenate(agent_parts) if agent_parts else empty,
+        np.concatenate(env_parts) if env_parts else empty,
+    )
+
+
+def cell_dims(grid: Grid, agent: str, env: str) -> dict[str, int]:
+    """``{"agent_obs", "env_obs", "action"}`` of a cell, measured by building it once (cached per process)."""
+    key = (grid.hash(), agent, env)
+    if key not in _DIMS:
+        e = make_cell_env(grid, agent, env)
+        try:
+            obs, _ = e.reset(seed=0)
+            a_vec, e_vec = split_obs(obs)
+            shape = e.action_space.shape
+            _DIMS[key] = {"agent_obs": int(a_vec.size), "env_obs": int(e_vec.size), "action": int(np.prod(shape))}
+        finally:
+            e.close()
+    return dict(_DIMS[key])
+
+
+__all__ = ["AGENT_EXTRA_KEYS", "cell_dims", "cell_key", "make_cell_env", "split_obs"]
