@@ -1,0 +1,28 @@
+"""README.md's two fresh-machine commands must stay true: CI runs exactly the test command it gives."""
+
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _readme_commands() -> dict[str, str]:
+    text = (ROOT / "README.md").read_text()
+    out = {}
+    for label in ("Quick start", "Run the tests"):
+        m = re.search(rf"### {label}\n+```(?:bash|sh)?\n(.+?)\n```", text, re.S)
+        assert m, f"README.md has no '### {label}' code block"
+        out[label] = m.group(1).strip()
+    return out
+
+
+def test_ci_runs_readme_test_command():
+    cmd = _readme_commands()["Run the tests"]
+    ci_lines = [ln.strip() for ln in (ROOT / ".ci" / "run").read_text().splitlines()]
+    assert cmd in ci_lines, f".ci/run does not run README's test command {cmd!r}"
+
+
+def test_readme_quickstart_scripts_exist():
+    cmd = _readme_commands()["Quick start"]
+    for script in re.findall(r"scripts/[\w.-]+", cmd):
+        assert (ROOT / script).is_file(), script
