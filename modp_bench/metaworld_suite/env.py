@@ -37,10 +37,8 @@ ENV_INDEX = np.r_[4:18, 22:36, 36:39]
 AGENT_OBS_DIM = len(AGENT_INDEX)  # 8
 ENV_OBS_DIM = len(ENV_INDEX)  # 31
 
-# MetaWorld's envs emit gymnasium checker warnings (obs outside the declared Box, equal bounds) and its scripted
-# policies warn that their gains exceed the action range (the env clips); neither is actionable here.
-warnings.filterwarnings("ignore", message=r".*WARN: .*observation space")
-warnings.filterwarnings("ignore", message=r"Constant\(s\) may be too high")
+# MetaWorld's scripted policies warn that their gains exceed the action range (the env clips, and so do we).
+_POLICY_WARNING = r"Constant\(s\) may be too high"
 
 
 def split_obs(obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -62,7 +60,8 @@ def make_task_env(task: str, seed: int):
     import metaworld  # noqa: F401  (registers the Meta-World/* ids)
 
     try:
-        return gym.make(ENV_GYM_ID, env_name=task, seed=int(seed))
+        # MetaWorld's observations leave their declared Box (gymnasium's checker would warn on every step).
+        return gym.make(ENV_GYM_ID, env_name=task, seed=int(seed), disable_env_checker=True)
     except KeyError:
         raise BenchError(f"task {task!r} is not in the installed MetaWorld", None, "--tasks") from None
 
@@ -108,18 +107,20 @@ def rollout(
     """Run one episode of ``task`` with ``seed``; ``act(obs[39]) -> action[4]`` (e.g. a scripted policy)."""
     env = make_task_env(task, seed)
     try:
-        obs, _ = env.reset()
-        obs_l, act_l, succ_l, trunc_l = [obs.astype(np.float32)], [], [], []
-        for _ in range(max_steps):
-            a = np.clip(np.asarray(act(obs), dtype=np.float32), -1.0, 1.0)
-            obs, _, terminated, truncated, info = env.step(a)
-            ok = bool(info.get("success", 0.0) > 0)
-            obs_l.append(obs.astype(np.float32))
-            act_l.append(a)
-            succ_l.append(ok)
-            trunc_l.append(bool(truncated))
-            if (ok and stop_on_success) or terminated or truncated:
-                break
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=_POLICY_WARNING)
+            obs, _ = env.reset()
+            obs_l, act_l, succ_l, trunc_l = [obs.astype(np.float32)], [], [], []
+            for _ in range(max_steps):
+                a = np.clip(np.asarray(act(obs), dtype=np.float32), -1.0, 1.0)
+                obs, _, terminated, truncated, info = env.step(a)
+                ok = bool(info.get("success", 0.0) > 0)
+                obs_l.append(obs.astype(np.float32))
+                act_l.append(a)
+                succ_l.append(ok)
+                trunc_l.append(bool(truncated))
+                if (ok and stop_on_success) or terminated or truncated:
+                    break
     finally:
         env.close()
     return Rollout(
