@@ -55,7 +55,7 @@ def make_cell_env(grid: Grid, agent: str, env: str, **kw: Any) -> gym.Env:
     args.update(kw)
     try:
         return gym.make(e.env_id, **args)
-    except TypeError as exc:  # an unknown kwarg in the grid YAML
+    except (TypeError, ValueError) as exc:  # an unknown or bad kwarg in the grid YAML
         raise BenchError(f"cannot build {e.env_id} ({exc})", grid.source, f"envs.{env}.kwargs") from None
 
 

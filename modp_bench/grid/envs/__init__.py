@@ -1,5 +1,5 @@
 """Grid environments; importing this package registers ModpDrawer-v1, ModpPushCube-v1, ModpPlaceSphere-v1."""
 
-from . import tabletop  # noqa: F401
+from . import drawer, tabletop  # noqa: F401
 
-__all__ = ["tabletop"]
+__all__ = ["drawer", "tabletop"]
