@@ -27,7 +27,7 @@ from .agents import register_grid_agents  # noqa: E402
 #: Keys of ``obs["extra"]`` that belong to the agent part.
 AGENT_EXTRA_KEYS = ("tcp_pose",)
 
-_DIMS: dict[tuple[str, str, str], dict[str, int]] = {}
+_DIMS: dict[tuple[str, str, str], dict[str, Any]] = {}
 
 
 def make_cell_env(grid: Grid, agent: str, env: str, **kw: Any) -> gym.Env:
@@ -86,19 +86,52 @@ def split_obs(obs: dict) -> tuple[np.ndarray, np.ndarray]:
     )
 
 
-def cell_dims(grid: Grid, agent: str, env: str) -> dict[str, int]:
-    """``{"agent_obs", "env_obs", "action"}`` of a cell, measured by building it once (cached per process)."""
+def obs_layout(obs: dict) -> dict[str, list[tuple[str, int]]]:
+    """The (key, size) entries of each part, in :func:`split_obs` order: ``{"agent": [...], "env": [...]}``."""
+    extra = obs.get("extra", {})
+    agent = [(k, int(_flat(v).size)) for k, v in obs["agent"].items()]
+    agent += [(k, int(_flat(extra[k]).size)) for k in AGENT_EXTRA_KEYS if k in extra]
+    env = [(k, int(_flat(v).size)) for k, v in extra.items() if k not in AGENT_EXTRA_KEYS]
+    return {"agent": agent, "env": env}
+
+
+def measure_cell(env: gym.Env, obs: dict) -> dict[str, Any]:
+    """Dims and observation layout of a built cell from one of its observations."""
+    a_vec, e_vec = split_obs(obs)
+    return {
+        "agent_obs": int(a_vec.size),
+        "env_obs": int(e_vec.size),
+        "action": int(np.prod(env.action_space.shape)),
+        "layout": obs_layout(obs),
+    }
+
+
+def cell_info(grid: Grid, agent: str, env: str) -> dict[str, Any]:
+    """:func:`cell_dims` plus ``layout`` (see :func:`obs_layout`); builds the cell once per process."""
     key = (grid.hash(), agent, env)
     if key not in _DIMS:
         e = make_cell_env(grid, agent, env)
         try:
             obs, _ = e.reset(seed=0)
-            a_vec, e_vec = split_obs(obs)
-            shape = e.action_space.shape
-            _DIMS[key] = {"agent_obs": int(a_vec.size), "env_obs": int(e_vec.size), "action": int(np.prod(shape))}
+            _DIMS[key] = measure_cell(e, obs)
         finally:
             e.close()
-    return dict(_DIMS[key])
+    return {k: (dict(v) if isinstance(v, dict) else v) for k, v in _DIMS[key].items()}
 
 
-__all__ = ["AGENT_EXTRA_KEYS", "cell_dims", "cell_key", "make_cell_env", "split_obs"]
+def cell_dims(grid: Grid, agent: str, env: str) -> dict[str, int]:
+    """``{"agent_obs", "env_obs", "action"}`` of a cell, measured by building it once (cached per process)."""
+    info = cell_info(grid, agent, env)
+    return {k: info[k] for k in ("agent_obs", "env_obs", "action")}
+
+
+__all__ = [
+    "AGENT_EXTRA_KEYS",
+    "cell_dims",
+    "cell_info",
+    "cell_key",
+    "make_cell_env",
+    "measure_cell",
+    "obs_layout",
+    "split_obs",
+]
