@@ -1,0 +1,102 @@
+"""Interval statistics for leaderboards: Wilson intervals per cell, seed-bootstrap intervals for averages.
+
+Every success rate in a leaderboard is a proportion of episodes. Two intervals are used (docs/report.md):
+
+* a cell pooled over seeds is ``k`` successes out of ``n`` episodes: the 95% **Wilson score interval**
+  (Wilson 1927; ``scipy.stats.binomtest(k, n).proportion_ci(method="wilson")``, no continuity correction)
+
+      centre = (k + z²/2) / (n + z²),   half = z / (n + z²) · sqrt(k (n − k) / n + z²/4),   z = Φ⁻¹(0.975);
+
+* an average over cells (the "Avg." column of the paper's Table 2) is a mean of per-cell rates whose spread
+  comes mostly from training seeds, not episodes, so its interval is a **seed bootstrap**: resample the seeds
+  with replacement (``numpy.random.default_rng(BOOTSTRAP_SEED)``, ``BOOTSTRAP_RESAMPLES`` resamples), recompute
+  the statistic on each resample, and take the 2.5% / 97.5% percentiles (numpy's default linear quantiles).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+CONFIDENCE = 0.95
+BOOTSTRAP_RESAMPLES = 10_000
+BOOTSTRAP_SEED = 0
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """A point estimate with its interval; ``low``/``high`` are ``None`` where no interval is defined."""
+
+    value: float
+    low: float | None
+    high: float | None
+    method: str
+
+    def as_dict(self) -> dict:
+        return {"value": self.value, "low": self.low, "high": self.high, "interval": self.method}
+
+
+def wilson_interval(successes: int, episodes: int, confidence: float = CONFIDENCE) -> tuple[float, float]:
+    """The Wilson score interval of ``successes`` out of ``episodes`` (see the module docstring)."""
+    from scipy.stats import binomtest
+
+    if episodes <= 0:
+        raise ValueError("a Wilson interval needs at least one episode")
+    if not 0 <= successes <= episodes:
+        raise ValueError(f"successes {successes} outside [0, {episodes}]")
+    ci = binomtest(int(successes), int(episodes)).proportion_ci(confidence_level=confidence, method="wilson")
+    return float(ci.low), float(ci.high)
+
+
+def pooled_rate(successes: int, episodes: int, confidence: float = CONFIDENCE) -> Estimate:
+    """Success rate ``k / n`` of a cell pooled over seeds, with its Wilson interval."""
+    low, high = wilson_interval(successes, episodes, confidence)
+    return Estimate(successes / episodes, low, high, f"wilson {confidence:.0%}")
+
+
+def _mean_of_group_means(successes: Sequence[np.ndarray], episodes: Sequence[np.ndarray]) -> np.ndarray:
+    """Mean over groups of (mean over cells of pooled rate); leading axes are resamples."""
+    per_group = [(s.sum(axis=-2) / e.sum(axis=-2)).mean(axis=-1) for s, e in zip(successes, episodes, strict=True)]
+    return np.mean(per_group, axis=0)
+
+
+def seed_bootstrap_mean(
+    successes: Sequence[np.ndarray] | np.ndarray,
+    episodes: Sequence[np.ndarray] | np.ndarray,
+    resamples: int = BOOTSTRAP_RESAMPLES,
+    seed: int = BOOTSTRAP_SEED,
+    confidence: float = CONFIDENCE,
+) -> Estimate:
+    """Average success over cells (and over groups) with a seed-bootstrap percentile interval.
+
+    ``successes[g]`` and ``episodes[g]`` are ``[seeds, cells]`` count matrices of group ``g`` (a single matrix
+    pair means one group). The statistic is the mean over groups of the mean over cells of the rate pooled over
+    the seeds of that group: for one group with equal episodes per run this is the paper's "Avg." over the
+    held-out cells. Each resample draws, for each group independently, as many seeds as it has, with
+    replacement; the percentile interval of the resampled statistic is returned. With fewer than two seeds in
+    every group no resampling is possible and the interval is ``None``.
+    """
+    if isinstance(successes, np.ndarray):
+        successes, episodes = [successes], [episodes]
+    s_list = [np.asarray(s, dtype=np.int64) for s in successes]
+    e_list = [np.asarray(e, dtype=np.int64) for e in episodes]
+    for s, e in zip(s_list, e_list, strict=True):
+        if s.ndim != 2 or s.shape != e.shape or s.shape[0] == 0 or s.shape[1] == 0:
+            raise ValueError(f"expected matching non-empty [seeds, cells] matrices, got {s.shape} and {e.shape}")
+        if (e <= 0).any() or (s < 0).any() or (s > e).any():
+            raise ValueError("every run needs 0 <= successes <= episodes and episodes > 0 in every cell")
+    point = float(_mean_of_group_means(s_list, e_list))
+    if all(s.shape[0] < 2 for s in s_list):
+        return Estimate(point, None, None, "none (one seed)")
+    rng = np.random.default_rng(seed)
+    s_res, e_res = [], []
+    for s, e in zip(s_list, e_list, strict=True):
+        idx = rng.integers(0, s.shape[0], size=(resamples, s.shape[0]))
+        s_res.append(s[idx])  # [resamples, seeds, cells]
+        e_res.append(e[idx])
+    stat = _mean_of_group_means(s_res, e_res)
+    alpha = 1.0 - confidence
+    low, high = np.quantile(stat, [alpha / 2, 1 - alpha / 2])
+    return Estimate(point, float(low), float(high), f"seed bootstrap {confidence:.0%} ({resamples} resamples)")

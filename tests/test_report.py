@@ -1,0 +1,363 @@
+"""`modp-bench report` on synthetic run folders: numbers, intervals, layout, mixing rules, missing runs."""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+from PIL import Image
+from rich.console import Console
+from typer.testing import CliRunner
+
+from modp_bench import report as rp
+from modp_bench import stats
+from modp_bench.cli import app
+from modp_bench.errors import BenchError
+from modp_bench.runtime import REPO_ROOT
+
+Z = 1.959963984540054  # Phi^-1(0.975)
+
+
+def wilson(k: int, n: int) -> tuple[float, float]:
+    """Wilson score interval written out from its formula (independent of scipy)."""
+    centre = (k + Z * Z / 2) / (n + Z * Z)
+    half = Z / (n + Z * Z) * math.sqrt(k * (n - k) / n + Z * Z / 4)
+    return centre - half, centre + half
+
+
+def fmt(v: float, lo: float, hi: float) -> str:
+    return f"{v:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
+def write_run(
+    root: Path,
+    method: str,
+    seed: int,
+    cells: dict[str, tuple[int, int, int]],
+    group: str = "cross-domain",
+    protocol: str = "canonical",
+    grid_hash: str = "gridA",
+    split_hash: str = "splitA",
+    commit: str = "c0ffee",
+    complete: bool = True,
+    profile: str = "quick",
+) -> Path:
+    """A run folder as docs/architecture.md fixes it; cells: key -> (episodes, successes_once, successes_at_end)."""
+    d = root / protocol / group / method / f"seed{seed}"
+    d.mkdir(parents=True, exist_ok=True)
+    metrics = {
+        "suite": "grid",
+        "method": method,
+        "group": group,
+        "protocol": protocol,
+        "seed": seed,
+        "grid_hash": grid_hash,
+        "split_hash": split_hash,
+        "profile": profile,
+        "train_steps": 100,
+        "cells": {
+            k: {
+                "episodes": n,
+                "successes_once": a,
+                "successes_at_end": b,
+                "success_once": a / n,
+                "success_at_end": b / n,
+            }
+            for k, (n, a, b) in cells.items()
+        },
+        "avg_success_once": float(np.mean([a / n for n, a, _ in cells.values()])),
+        "avg_success_at_end": float(np.mean([b / n for n, _, b in cells.values()])),
+        "timing": {"train_s": 60.0, "eval_s": 30.0, "samples_per_s": 1.0},
+        "provenance": {"command": "test", "commit": commit, "versions": {}, "machine": {}, "date": "2026-01-01"},
+        "complete": complete,
+    }
+    (d / "metrics.json").write_text(json.dumps(metrics))
+    return d
+
+
+HPT = {
+    0: {"a4:e4": (30, 15, 12), "a5:e5": (30, 3, 3)},
+    1: {"a4:e4": (30, 18, 10), "a5:e5": (30, 6, 5)},
+    2: {"a4:e4": (30, 12, 12), "a5:e5": (30, 0, 0)},
+}
+
+
+@pytest.fixture()
+def runs(tmp_path: Path) -> Path:
+    root = tmp_path / "runs"
+    for seed, cells in HPT.items():
+        write_run(root, "hpt", seed, cells)
+    write_run(root, "modp", 0, {"a4:e4": (30, 21, 20), "a5:e5": (30, 9, 6)})
+    write_run(root, "modp", 1, {"a4:e4": (30, 24, 20), "a5:e5": (30, 12, 9)})
+    write_run(root, "expert", 0, {"a4:e4": (30, 30, 30), "a5:e5": (30, 29, 28)})
+    return root
+
+
+def run_report(runs: Path, out: Path) -> tuple[rp.Leaderboard, str]:
+    buf = io.StringIO()
+    console = Console(file=buf, width=250)
+    lb = rp.report_grid(runs, out, console, command="modp-bench report (test)", splits_dir=REPO_ROOT / "splits")
+    return lb, buf.getvalue()
+
+
+def test_wilson_matches_formula_and_known_values():
+    for k, n in [(0, 30), (1, 30), (15, 30), (29, 30), (30, 30), (45, 90), (7, 13)]:
+        lo, hi = stats.wilson_interval(k, n)
+        elo, ehi = wilson(k, n)
+        assert lo == pytest.approx(max(0.0, elo), abs=1e-12) and hi == pytest.approx(min(1.0, ehi), abs=1e-12)
+    # textbook value: 15/30 -> [0.3315, 0.6685]; 0/30 -> upper bound z^2 / (n + z^2)
+    assert [round(x, 4) for x in stats.wilson_interval(15, 30)] == [0.3315, 0.6685]
+    assert stats.wilson_interval(0, 30)[1] == pytest.approx(Z * Z / (30 + Z * Z), abs=1e-12)
+    with pytest.raises(ValueError):
+        stats.wilson_interval(3, 0)
+    with pytest.raises(ValueError):
+        stats.wilson_interval(31, 30)
+
+
+def test_seed_bootstrap_properties():
+    s = np.array([[15, 3], [18, 6], [12, 0]])
+    e = np.full_like(s, 30)
+    est = stats.seed_bootstrap_mean(s, e)
+    assert est.value == pytest.approx(0.3)
+    # With equal episodes the statistic is the mean of the resampled seeds' averages (0.3, 0.4, 0.2); each
+    # all-one-seed resample has probability 1/27 > 2.5%, so the percentile bounds are the extreme seeds.
+    assert (est.low, est.high) == (pytest.approx(0.2), pytest.approx(0.4))
+    assert stats.seed_bootstrap_mean(s, e) == est  # fixed RNG seed: reproducible
+    same = stats.seed_bootstrap_mean(np.array([[9, 3], [9, 3]]), np.full((2, 2), 30))
+    assert (same.value, same.low, same.high) == (pytest.approx(0.2), pytest.approx(0.2), pytest.approx(0.2))
+    one = stats.seed_bootstrap_mean(np.array([[9, 3]]), np.full((1, 2), 30))
+    assert one.value == pytest.approx(0.2) and one.low is None and one.high is None
+    # two groups: mean of group means; groups resampled independently
+    two = stats.seed_bootstrap_mean([s, np.array([[30], [30]])], [e, np.full((2, 1), 30)])
+    assert two.value == pytest.approx((0.3 + 1.0) / 2)
+    assert (two.low, two.high) == (pytest.approx(0.6), pytest.approx(0.7))
+    with pytest.raises(ValueError):
+        stats.seed_bootstrap_mean(np.array([[31]]), np.array([[30]]))
+
+
+def test_report_numbers_intervals_and_layout(runs: Path, tmp_path: Path):
+    out = tmp_path / "out"
+    lb, terminal = run_report(runs, out)
+    md = (out / "leaderboard.md").read_text()
+    data = json.loads((out / "leaderboard.json").read_text())
+
+    # --- hpt, pooled over 3 seeds: 45/90 and 9/90 successes; Avg (0.5 + 0.1) / 2, bootstrap [0.2, 0.4]
+    lo1, hi1 = wilson(45, 90)
+    lo2, hi2 = wilson(9, 90)
+    cd = data["protocols"]["canonical"]["groups"]["cross-domain"]
+    assert cd["cells"] == ["a4:e4", "a5:e5"]
+    hpt = cd["methods"]["hpt"]
+    assert hpt["seeds"] == [0, 1, 2]
+    assert hpt["cells"]["a4:e4"]["episodes"] == 90 and hpt["cells"]["a4:e4"]["successes_once"] == 45
+    c = hpt["cells"]["a4:e4"]["success_once"]
+    assert (c["value"], c["low"], c["high"]) == (0.5, pytest.approx(lo1, abs=1e-12), pytest.approx(hi1, abs=1e-12))
+    c = hpt["cells"]["a5:e5"]["success_once"]
+    assert (c["value"], c["low"], c["high"]) == (0.1, pytest.approx(lo2, abs=1e-12), pytest.approx(hi2, abs=1e-12))
+    end = hpt["cells"]["a4:e4"]["success_at_end"]
+    assert end["value"] == pytest.approx(34 / 90) and end["low"] == pytest.approx(wilson(34, 90)[0], abs=1e-12)
+    avg = hpt["avg"]["success_once"]
+    assert (avg["value"], avg["low"], avg["high"]) == (pytest.approx(0.3), pytest.approx(0.2), pytest.approx(0.4))
+    assert "10000 resamples" in avg["interval"]
+    # success_at_end Avg: seeds average (15/60, 15/60, 12/60) -> [0.2, 0.25]
+    avg_end = hpt["avg"]["success_at_end"]
+    assert (avg_end["low"], avg_end["high"]) == (pytest.approx(0.2), pytest.approx(0.25))
+
+    # --- the Markdown table, Table 2 layout: cells then Avg, n/cell, seeds; missing modp seed shown
+    assert "| Method | a4:e4 | a5:e5 | Avg | n/cell | seeds |" in md
+    assert f"| hpt | {fmt(0.5, lo1, hi1)} | {fmt(0.1, lo2, hi2)} | 0.30 [0.20, 0.40] | 90 | 3 (0,1,2) |" in md
+    m_lo, m_hi = wilson(45, 60)
+    m2_lo, m2_hi = wilson(21, 60)
+    # modp seeds 0, 1: seed averages 0.5 and 0.6 -> bootstrap bounds [0.5, 0.6] (each extreme has p = 1/4)
+    assert (
+        f"| modp | {fmt(0.75, m_lo, m_hi)} | {fmt(0.35, m2_lo, m2_hi)} | 0.55 [0.50, 0.60] | 60 | 2 (0,1), 1 missing |"
+        in md
+    )
+    e_lo, e_hi = wilson(29, 30)
+    assert (
+        f"| expert (reference) | {fmt(1.0, *wilson(30, 30))} | {fmt(29 / 30, e_lo, e_hi)} | 0.98 [no CI] | 30 | 1 (0) |"
+        in md
+    )
+    assert f"`modp-bench run --method modp --group cross-domain --protocol canonical --seed 2 --out {runs}`" in md
+    # the order of blocks is the paper's: in-domain, cross-agent, cross-env, cross-domain
+    pos = [md.index(f"**{t} — protocol canonical**") for t in rp.GROUP_TITLES.values()]
+    assert pos == sorted(pos)
+    # groups without runs: '—' rows, columns from the committed split file, and the commands for every seed
+    split = yaml.safe_load((REPO_ROOT / "splits" / "canonical" / "in-domain.yaml").read_text())
+    cells = [f"{a}:{e}" for a, e in split["test"]]
+    assert "| Method | " + " | ".join(cells) + " | Avg | n/cell | seeds |" in md
+    assert "| hpt | " + " | ".join(["—"] * len(cells)) + " | — | — | 0 |" in md
+    for m in ("hpt", "modp"):
+        for s in (0, 1, 2):
+            assert f"`modp-bench run --method {m} --group in-domain --protocol canonical --seed {s} --out {runs}`" in md
+
+    # --- the paper's Table 2 as its own block, its cell order, labelled not comparable
+    paper = md[md.index("## The paper's Table 2") :]
+    assert "not comparable one to one" in paper
+    assert "| Method | a3:e3 | a3:e5 | a4:e5 | a4:e3 | a5:e4 | Avg |" in paper
+    assert "| HPT | 0.00 | 0.33 | 0.19 | 0.53 | 0.07 | 0.22 |" in paper
+    assert "| MoDP | 1.00 | 0.63 | 0.17 | 0.30 | 0.67 | 0.55 |" in paper
+    assert "Ablation (Table 3 style)" not in md  # no ablation runs
+
+    # --- CSV: long format with provenance comment lines; same numbers
+    csv_text = (out / "leaderboard.csv").read_text()
+    assert csv_text.startswith("# generated by: modp-bench report (test)\n# commit: ")
+    df = pd.read_csv(out / "leaderboard.csv", comment="#")
+    row = df[(df.source == "measured") & (df.method == "hpt") & (df.cell == "a4:e4")].iloc[0]
+    assert row.success_once == 0.5 and row.success_once_low == pytest.approx(lo1, abs=1e-12)
+    assert row.success_at_end == pytest.approx(34 / 90) and row.episodes == 90 and row.seeds == "0 1 2"
+    prow = df[(df.source == "paper-table2") & (df.group == "in-domain") & (df.method == "modp") & (df.cell == "Avg")]
+    assert prow.success_once.tolist() == [0.73]
+
+    # --- provenance in every file; one PNG per group with it in the text chunks
+    for name in ("leaderboard.md", "leaderboard.json"):
+        text = (out / name).read_text()
+        assert "modp-bench report (test)" in text and "mani-skill" in text and "accelerator" in text
+    assert data["provenance"]["command"] == "modp-bench report (test)"
+    for g in rp.GROUP_ORDER:
+        info = Image.open(out / f"leaderboard_{g}.png").info
+        assert data["provenance"]["commit"] in info["Source"] and "versions:" in info["Description"]
+
+    # --- the terminal shows the same table
+    assert "Cross-Domain — protocol canonical" in terminal and "0.30 [0.20, 0.40]" in terminal
+    assert "0.98 [no CI]" in terminal  # rich markup must not swallow brackets
+
+
+def test_mixed_provenance_is_shown_apart(runs: Path, tmp_path: Path):
+    # a third hpt seed with other code, a modp seed with another split, one with another grid: never pooled
+    write_run(runs, "hpt", 3, {"a4:e4": (30, 30, 30), "a5:e5": (30, 30, 30)}, commit="beef00")
+    write_run(runs, "modp", 2, {"a4:e4": (30, 0, 0), "a5:e5": (30, 0, 0)}, split_hash="splitB")
+    write_run(runs, "modp", 3, {"a4:e4": (30, 0, 0), "a5:e5": (30, 0, 0)}, grid_hash="gridB")
+    out = tmp_path / "out"
+    lb, _ = run_report(runs, out)
+    data = json.loads((out / "leaderboard.json").read_text())
+    main = data["protocols"]["canonical"]
+    assert main["cohort"] == {"grid_hash": "gridA", "code_version": "c0ffee", "profile": "quick"}
+    cd = main["groups"]["cross-domain"]
+    assert cd["split_hash"] == "splitA"
+    assert cd["methods"]["hpt"]["seeds"] == [0, 1, 2]  # seed 3 (other code) not pooled
+    assert cd["methods"]["hpt"]["cells"]["a4:e4"]["successes_once"] == 45
+    assert cd["methods"]["modp"]["seeds"] == [0, 1]
+    apart = {(b["code_version"], b["split_hash"], b["grid_hash"]): b for b in data["apart"]}
+    assert set(apart) == {("beef00", "splitA", "gridA"), ("c0ffee", "splitB", "gridA"), ("c0ffee", "splitA", "gridB")}
+    assert apart[("beef00", "splitA", "gridA")]["differs_in"] == ["code version"]
+    assert apart[("c0ffee", "splitB", "gridA")]["differs_in"] == ["split hash"]
+    assert apart[("c0ffee", "splitA", "gridB")]["differs_in"] == ["grid hash"]
+    assert apart[("beef00", "splitA", "gridA")]["methods"]["hpt"]["seeds"] == [3]
+    md = (out / "leaderboard.md").read_text()
+    section = md[md.index("## Runs with different provenance") : md.index("## The paper's Table 2")]
+    assert "grid gridA, split splitA, code beef00, profile quick (differs in: code version)" in section
+    assert "| hpt | 1.00 [0.89, 1.00] | 1.00 [0.89, 1.00] | 1.00 [no CI] | 30 | 1 (3) |" in section
+    # the main table still asks for the seeds it lacks under the main provenance
+    assert "--method modp --group cross-domain --protocol canonical --seed 2" in md
+    assert "--method hpt --group cross-domain --protocol canonical --seed 3" in md
+
+
+def test_incomplete_runs_are_listed(runs: Path, tmp_path: Path):
+    write_run(runs, "modp", 2, {"a4:e4": (30, 1, 1), "a5:e5": (30, 1, 1)}, complete=False)
+    (runs / "canonical" / "cross-domain" / "oracle" / "seed0").mkdir(parents=True)
+    (runs / "canonical" / "in-domain" / "hpt" / "seed0").mkdir(parents=True)
+    (runs / "canonical" / "in-domain" / "hpt" / "seed0" / "metrics.json").write_text('{"complete": tr')
+    out = tmp_path / "out"
+    lb, _ = run_report(runs, out)
+    inc = {
+        (x["group"], x["method"], x["seed"]): x
+        for x in json.loads((out / "leaderboard.json").read_text())["incomplete"]
+    }
+    assert set(inc) == {("cross-domain", "modp", 2), ("cross-domain", "oracle", 0), ("in-domain", "hpt", 0)}
+    assert inc[("cross-domain", "modp", 2)]["reason"] == "complete: false"
+    assert inc[("cross-domain", "oracle", 0)]["reason"].startswith("no metrics.json")
+    assert inc[("in-domain", "hpt", 0)]["reason"].startswith("metrics.json unreadable")
+    assert inc[("cross-domain", "modp", 2)]["command"] == (
+        f"modp-bench run --method modp --group cross-domain --protocol canonical --seed 2 --out {runs}"
+    )
+    data = json.loads((out / "leaderboard.json").read_text())
+    cd = data["protocols"]["canonical"]["groups"]["cross-domain"]
+    assert cd["methods"]["modp"]["seeds"] == [0, 1]  # the incomplete seed is not counted
+    md = (out / "leaderboard.md").read_text()
+    assert "## Incomplete runs" in md and "complete: false" in md
+    assert "| oracle (reference) | — | — | — | — | 0 |" in md
+
+
+def test_ablation_block(runs: Path, tmp_path: Path):
+    for i, m in enumerate(rp.ABLATIONS):
+        for seed in (0, 1):
+            write_run(runs, m, seed, {"a4:e4": (30, 10 + i + seed, 5), "a5:e5": (30, 2 * i, 1)})
+    out = tmp_path / "out"
+    run_report(runs, out)
+    md = (out / "leaderboard.md").read_text()
+    block = md[md.index("**Ablation (Table 3 style) — protocol canonical**") :]
+    lines = [ln for ln in block.splitlines() if ln.startswith("| ")][:5]
+    assert lines[0] == (
+        "| Method | Agent-Env Prototypes | Policy Prototypes | L_AEPD | cross-domain Avg | Avg over groups | "
+        "Paper Table 3 Avg |"
+    )
+    assert [ln.split(" | ")[0][2:] for ln in lines[1:]] == [*rp.ABLATIONS, "modp"]
+    assert [ln.rstrip(" |").split(" | ")[-1] for ln in lines[1:]] == ["0.58", "0.61", "0.65", "0.68"]
+    assert lines[1].startswith("| modp-no-aepd-loss | ✓ | ✓ |  | ")
+    # modp-no-aepd-loss: seeds average (10+0)/60 and (11+0)/60 -> pooled 21/120 ... mean of cells
+    v = np.mean([21 / 60, 0 / 60])
+    assert f"| {v:.2f} [" in lines[1]
+    assert "| 0.55 [0.50, 0.60] | 0.55 [0.50, 0.60] | 0.68 |" in lines[4]
+    # ablations live in the Table 3 block, not as Table 2 rows
+    table2 = md[md.index("**Cross-Domain — protocol canonical**") : md.index("**Ablation")]
+    assert "modp-no-" not in table2
+    csv_df = pd.read_csv(out / "leaderboard.csv", comment="#")
+    assert csv_df[(csv_df.source == "paper-table3")].success_once.tolist() == [0.58, 0.61, 0.65, 0.68]
+
+
+def test_paper_table_cells_match_the_split_module():
+    from modp_bench.splits import PAPER_TABLE2
+
+    for g, (cells, rows) in rp.PAPER_TABLE2.items():
+        assert list(cells) == [f"{a}:{e}" for a, e in PAPER_TABLE2[g]]
+        for vals in rows.values():
+            assert len(vals) == len(cells) + 1
+            assert abs(np.mean(vals[:-1]) - vals[-1]) <= 0.006  # the printed Avg is the mean, rounded
+
+
+def test_bad_metrics_refused_and_nothing_written(runs: Path, tmp_path: Path):
+    out = tmp_path / "out"
+    bad = write_run(runs, "modp", 2, {"a4:e4": (30, 31, 1), "a5:e5": (30, 1, 1)})
+    with pytest.raises(BenchError) as err:
+        run_report(runs, out)
+    assert err.value.file == str(bad / "metrics.json") and err.value.field == "cells.a4:e4.successes_once"
+    assert not out.exists()
+    # through the CLI: exit 2, one line naming file and field
+    res = CliRunner().invoke(app, ["report", "--runs", str(runs), "--out", str(out)])
+    assert res.exit_code == 2
+    assert f"{bad / 'metrics.json'}: cells.a4:e4.successes_once: 31 outside [0, 30]" in res.output
+    assert not out.exists()
+    write_run(runs, "modp", 2, {"a4:e4": (30, 3, 1)})  # a cell missing under the same split hash
+    with pytest.raises(BenchError, match="held-out cells"):
+        run_report(runs, out)
+    m = json.loads((bad / "metrics.json").read_text())
+    m["seed"] = 7
+    (bad / "metrics.json").write_text(json.dumps(m))
+    with pytest.raises(BenchError) as err:
+        run_report(runs, out)
+    assert err.value.field == "seed"
+    with pytest.raises(BenchError) as err:
+        rp.report_cmd("grid", tmp_path / "nope", out)
+    assert err.value.field == "--runs"
+    with pytest.raises(BenchError) as err:
+        rp.report_cmd("atari", runs, out)
+    assert err.value.field == "--suite"
+
+
+def test_metaworld_suite_is_dispatched(monkeypatch, tmp_path: Path):
+    import sys
+    import types
+
+    calls = []
+    mod = types.ModuleType("modp_bench.metaworld_suite.report")
+    mod.report_metaworld = lambda runs, out: calls.append((runs, out))
+    monkeypatch.setitem(sys.modules, "modp_bench.metaworld_suite.report", mod)
+    rp.report_cmd("metaworld", None, None)
+    rp.report_cmd("metaworld", tmp_path / "r", tmp_path / "o")
+    assert calls == [(Path("results/metaworld/runs"), Path("results/metaworld")), (tmp_path / "r", tmp_path / "o")]
