@@ -205,7 +205,7 @@ def sweep(
     """Run every (group, method, seed) not already complete, each in its own process."""
     from .sweep import sweep_cmd
 
-    sweep_cmd(
+    code = sweep_cmd(
         protocol=protocol,
         groups=groups,
         methods=methods,
@@ -218,6 +218,7 @@ def sweep(
         out=out,
         overrides=_parse_sets(sets),
     )
+    raise typer.Exit(code=code)
 
 
 @command()
