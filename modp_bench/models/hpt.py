@@ -23,7 +23,7 @@ class ModelConfig:
     d_model: int = 128
     n_blocks: int = 4
     n_heads: int = 8
-    n_latents: int = 16
+    n_latents: int = 4
     n_input_tokens: int = 4
     stem_hidden: int = 256
     head_hidden: int = 256
@@ -105,14 +105,36 @@ class HPTPolicy(nn.Module):
         w = valid.to(per.dtype)
         return (per * w).sum() / w.sum().clamp_min(1.0)
 
+    def forward_cells(self, batches: list[dict]) -> list[torch.Tensor]:
+        """``forward`` of every CellBatch, computed with one stem call per agent / env, one trunk call and one
+        head call per agent (same result as a call per cell, ~2x faster on a CPU with ~20 small cells)."""
+        sizes = [int(b["agent_obs"].shape[0]) for b in batches]
+        by_agent: dict[str, list[int]] = {}
+        by_env: dict[str, list[int]] = {}
+        for i, b in enumerate(batches):
+            by_agent.setdefault(b["agent"], []).append(i)
+            by_env.setdefault(b["env"], []).append(i)
+
+        def grouped(groups: dict[str, list[int]], fn, xs: list[torch.Tensor]) -> list[torch.Tensor]:
+            out: list[torch.Tensor] = [torch.empty(0)] * len(batches)
+            for name, idx in groups.items():
+                for i, y in zip(
+                    idx, fn(name, torch.cat([xs[i] for i in idx])).split([sizes[i] for i in idx]), strict=True
+                ):
+                    out[i] = y
+            return out
+
+        ta = grouped(
+            by_agent, lambda a, x: self.agent_stems[a](x) + self.type_embed[0], [b["agent_obs"] for b in batches]
+        )
+        te = grouped(by_env, lambda e, x: self.env_stems[e](x) + self.type_embed[1], [b["env_obs"] for b in batches])
+        pooled = self.trunk(torch.cat([torch.cat([a, e], dim=1) for a, e in zip(ta, te, strict=True)])).split(sizes)
+        return grouped(by_agent, lambda a, x: self.head(x, a), list(pooled))
+
     def compute_loss(self, batches: list[dict]) -> tuple[torch.Tensor, dict[str, float]]:
         """Mean over cells of each cell's loss (batches are balanced across training cells)."""
-        losses = [
-            self.action_loss(
-                self(b["agent_obs"], b["env_obs"], b["agent"], b["env"]), b["actions"], b["valid"]
-            )
-            for b in batches
-        ]
+        preds = self.forward_cells(batches)
+        losses = [self.action_loss(p, b["actions"], b["valid"]) for p, b in zip(preds, batches, strict=True)]
         loss = torch.stack(losses).mean()
         return loss, {"loss": float(loss.detach()), "action_loss": float(loss.detach())}
 

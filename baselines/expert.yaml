@@ -1,0 +1,12 @@
+# Harness validation: the scripted experts (privileged state) through the same evaluation code as every
+# method; they must score >= 0.9 on every cell. Nothing is trained.
+method: expert
+policy: expert
+description: scripted expert with privileged state (no training)
+eval:
+  episodes: 30
+  stop_at_success: false
+  cells: all
+profiles:
+  quick: {}
+  paper: {}

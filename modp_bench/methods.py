@@ -1,0 +1,153 @@
+"""The method registry: one YAML per method in ``baselines/`` (``hpt``, ``modp``, ablations, ``expert``,
+``oracle``), loaded with ``yaml.safe_load`` and resolved into the config a run folder records as config.yaml.
+
+A method file (docs/training.md, "Method files")::
+
+    method: hpt              # must equal the file name
+    policy: hpt              # hpt | modp | expert: which code trains / acts
+    extends: hpt             # optional: deep-merge this file over another method's file
+    train_on_test: false     # oracle: add the held-out cells to the training cells
+    model_size: default      # a key of model_sizes
+    model_sizes: {default: {...ModelConfig fields...}, small: {...}}
+    train: {...TrainConfig fields...}
+    data: {val_episodes: 2}
+    eval: {episodes: 30, stop_at_success: false, cells: all}
+    profiles: {quick: {...any of the above...}, paper: {...}}
+
+Resolution order: the file (after ``extends``) < ``profiles[profile]`` < ``--steps`` / ``--episodes`` <
+``--set a.b=value`` (typed by the existing value; unknown keys are errors).
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from .errors import BenchError
+from .grid.config import load_yaml
+from .runtime import REPO_ROOT
+
+BASELINES_DIR = REPO_ROOT / "baselines"
+POLICIES = ("hpt", "modp", "expert")
+#: Keys of a method file that are not part of the resolved config.
+_META = ("profiles", "model_sizes", "extends", "description")
+
+
+def known_methods(baselines: Path | None = None) -> list[str]:
+    d = Path(baselines or BASELINES_DIR)
+    return sorted(p.stem for p in d.glob("*.yaml"))
+
+
+def deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """``over`` merged into a copy of ``base``; mappings merge recursively, anything else replaces."""
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        out[k] = deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else copy.deepcopy(v)
+    return out
+
+
+def load_method(name: str, baselines: Path | None = None, _chain: tuple[str, ...] = ()) -> tuple[dict, Path]:
+    """The method file ``baselines/<name>.yaml`` with ``extends`` applied, and its path."""
+    d = Path(baselines or BASELINES_DIR)
+    path = d / f"{name}.yaml"
+    if not path.exists():
+        known = known_methods(d)
+        raise BenchError(f"unknown method {name!r} (known: {', '.join(known) or 'none'})", d, "--method")
+    raw = load_yaml(path)
+    if not isinstance(raw, dict):
+        raise BenchError("a method file must be a mapping", path)
+    if raw.get("method") != name:
+        raise BenchError(f"expected {name!r} (the file name), got {raw.get('method')!r}", path, "method")
+    parent = raw.get("extends")
+    if parent:
+        if parent in _chain or parent == name:
+            raise BenchError(f"circular extends ({' -> '.join((*_chain, name, parent))})", path, "extends")
+        base, _ = load_method(str(parent), d, (*_chain, name))
+        base.pop("description", None)
+        raw = deep_merge(base, {k: v for k, v in raw.items() if k != "extends"})
+    if raw.get("policy") not in POLICIES:
+        raise BenchError(f"expected one of {', '.join(POLICIES)}, got {raw.get('policy')!r}", path, "policy")
+    return raw, path
+
+
+def parse_value(text: str, current: Any, file: Path, key: str) -> Any:
+    """``text`` typed like ``current`` (the value the YAML already has at ``key``)."""
+    try:
+        value = yaml.safe_load(text)
+    except yaml.YAMLError:
+        value = text
+    if current is None or isinstance(current, str):
+        return text if isinstance(current, str) else value
+    if isinstance(current, bool):
+        if isinstance(value, bool):
+            return value
+    elif isinstance(current, int):
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        if isinstance(value, float) and value.is_integer():
+            return int(value)
+    elif isinstance(current, float):
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+    elif isinstance(current, list):
+        if isinstance(value, list):
+            return value
+    elif isinstance(current, dict):
+        if isinstance(value, dict):
+            return value
+    raise BenchError(f"expected {type(current).__name__}, got {text!r}", file, f"--set {key}")
+
+
+def set_key(cfg: dict[str, Any], key: str, text: str, file: Path) -> None:
+    parts = key.split(".")
+    node: Any = cfg
+    for i, p in enumerate(parts):
+        if not isinstance(node, dict) or p not in node:
+            where = ".".join(parts[: i + 1])
+            known = ", ".join(sorted(node)) if isinstance(node, dict) else "none"
+            raise BenchError(f"unknown config key {where!r} (known here: {known})", file, f"--set {key}")
+        if i == len(parts) - 1:
+            node[p] = parse_value(text, node[p], file, key)
+        node = node[p]
+
+
+def resolve_method(
+    name: str,
+    profile: str,
+    steps: int | None = None,
+    episodes: int | None = None,
+    overrides: dict[str, str] | None = None,
+    baselines: Path | None = None,
+) -> tuple[dict[str, Any], Path]:
+    """The resolved config of ``name`` under ``profile`` (see the module docstring) and the method file's path."""
+    raw, path = load_method(name, baselines)
+    profiles = raw.get("profiles") or {}
+    if profiles and profile not in profiles:
+        raise BenchError(f"unknown profile {profile!r} (known: {', '.join(profiles)})", path, "--profile")
+    cfg = deep_merge(raw, profiles.get(profile, {}))
+    sizes = cfg.get("model_sizes") or {}
+    for k in _META:
+        cfg.pop(k, None)
+    cfg["profile"] = profile
+    overrides = dict(overrides or {})
+    if "model_size" in overrides:
+        set_key(cfg, "model_size", overrides.pop("model_size"), path)
+    if cfg.get("policy") != "expert":
+        size = cfg.get("model_size")
+        if size not in sizes:
+            raise BenchError(f"unknown model size {size!r} (known: {', '.join(sizes)})", path, "model_size")
+        cfg["model"] = deep_merge(sizes[size], cfg.get("model") or {})
+    if steps is not None:
+        if steps <= 0:
+            raise BenchError("must be positive", None, "--steps")
+        cfg.setdefault("train", {})["steps"] = int(steps)
+    if episodes is not None:
+        if episodes <= 0:
+            raise BenchError("must be positive", None, "--episodes")
+        cfg.setdefault("eval", {})["episodes"] = int(episodes)
+    for key, text in overrides.items():
+        set_key(cfg, key, text, path)
+    return cfg, path

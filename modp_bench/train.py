@@ -1,0 +1,385 @@
+"""The training loop shared by every method (HPT, MoDP and its ablations, the MetaWorld suite).
+
+AdamW with a linear warm-up and a cosine decay to a floor (HPT's recipe), weight decay on weight matrices,
+gradient-norm clipping, balanced multi-cell batches (:class:`~modp_bench.data.dataset.ChunkDataset`).
+
+Policy contract (docs/architecture.md, "Policies"): ``compute_loss(batches) -> (loss, logs)``; optional hooks
+``prepare(dataset)`` (fresh runs only, before the optimiser is built; it must not change the set of trainable
+parameters, and whatever it computes must live in the state dict, which a resumed run restores) and
+``after_step(step)`` (after every optimiser step). ``prepare`` gets a :class:`BoundSampler`: the dataset with
+``sample()`` bound to the run's batch size, data generator and device.
+
+Resumption: ``checkpoint.pt`` holds the model, optimiser, scheduler, every RNG state (torch, the data
+generator, numpy, python) and the step. It is written every ``ckpt_every`` steps and at the end, atomically,
+and holds only tensors / dicts / lists / numbers / strings, so it loads with ``torch.load(weights_only=True)``.
+A run killed at any point and rerun continues from the last checkpoint and, on CPU with the same seed, ends in
+exactly the state of an uninterrupted run (the rows of ``train_log.csv`` past the checkpoint are dropped and
+recomputed).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import random
+import signal
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from .data.dataset import ChunkDataset, to_device
+from .errors import BenchError
+
+CHECKPOINT = "checkpoint.pt"
+TRAIN_LOG = "train_log.csv"
+CHECKPOINT_FORMAT = "modp-bench-checkpoint-v1"
+#: Test hook: SIGKILL the process right after this optimiser step (simulates a crash).
+DIE_ENV = "MODP_BENCH_DIE_AT_STEP"
+
+
+@dataclass
+class TrainConfig:
+    """The ``train:`` section of a method YAML (``baselines/*.yaml``)."""
+
+    steps: int = 1000
+    batch_size: int = 80
+    lr: float = 1e-3
+    lr_floor: float = 1e-5
+    warmup_steps: int = 100
+    weight_decay: float = 1e-4
+    grad_clip: float = 1.0
+    log_every: int = 10
+    val_every: int = 100
+    ckpt_every: int = 250
+    seed: int = 0
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], file: str | None = None) -> TrainConfig:
+        known = {f.name: f.type for f in fields(cls)}
+        unknown = sorted(set(d) - set(known))
+        if unknown:
+            raise BenchError(f"unknown training option(s) {unknown} (known: {', '.join(known)})", file, "train")
+        cfg = cls(**{k: (float(v) if isinstance(getattr(cls, k), float) else v) for k, v in d.items()})
+        for name in ("steps", "batch_size", "log_every", "val_every", "ckpt_every"):
+            if not isinstance(getattr(cfg, name), int) or getattr(cfg, name) <= 0:
+                raise BenchError("must be a positive integer", file, f"train.{name}")
+        if cfg.lr <= 0 or cfg.lr_floor < 0 or cfg.lr_floor > cfg.lr:
+            raise BenchError("need 0 <= lr_floor <= lr and lr > 0", file, "train.lr")
+        return cfg
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass
+class TrainResult:
+    steps: int
+    train_s: float
+    samples_per_s: float
+    final: dict[str, float] = field(default_factory=dict)
+    resumed_from: int | None = None
+
+
+def lr_factor(step: int, cfg: TrainConfig) -> float:
+    """Multiplier of ``cfg.lr`` at optimiser step ``step`` (0-based): linear warm-up over ``warmup_steps``, then
+    cosine from ``lr`` down to ``lr_floor`` at the last step."""
+    if cfg.warmup_steps > 0 and step < cfg.warmup_steps:
+        return (step + 1) / cfg.warmup_steps
+    span = max(1, cfg.steps - cfg.warmup_steps)
+    progress = min(1.0, (step - cfg.warmup_steps) / span)
+    floor = cfg.lr_floor / cfg.lr
+    return floor + (1.0 - floor) * 0.5 * (1.0 + math.cos(math.pi * progress))
+
+
+def build_optimizer(policy: torch.nn.Module, cfg: TrainConfig) -> torch.optim.AdamW:
+    """AdamW; weight decay on weight matrices only (not biases, norms, latent tokens of one row)."""
+    decay, no_decay = [], []
+    for p in policy.parameters():
+        if p.requires_grad:
+            (decay if p.ndim >= 2 else no_decay).append(p)
+    if not decay and not no_decay:
+        raise BenchError("the policy has no trainable parameters", None, "--freeze-trunk")
+    groups = [{"params": decay, "weight_decay": cfg.weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
+    return torch.optim.AdamW([g for g in groups if g["params"]], lr=cfg.lr)
+
+
+# -- RNG state (weights_only-safe) ---------------------------------------------------------------------------
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+def rng_state(generator: torch.Generator) -> dict[str, Any]:
+    np_state = np.random.get_state()
+    py_state = random.getstate()
+    state = {
+        "torch": torch.get_rng_state(),
+        "data": generator.get_state(),
+        "numpy": {
+            "keys": torch.from_numpy(np_state[1].astype(np.int64)),
+            "pos": int(np_state[2]),
+            "has_gauss": int(np_state[3]),
+            "cached_gaussian": float(np_state[4]),
+        },
+        "python": {"version": py_state[0], "state": list(py_state[1]), "gauss": py_state[2]},
+    }
+    if torch.cuda.is_available():
+        state["cuda"] = [s for s in torch.cuda.get_rng_state_all()]
+    return state
+
+
+def set_rng_state(state: dict[str, Any], generator: torch.Generator) -> None:
+    torch.set_rng_state(state["torch"])
+    generator.set_state(state["data"])
+    n = state["numpy"]
+    np.random.set_state(
+        ("MT19937", n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached_gaussian"])
+    )
+    p = state["python"]
+    random.setstate((p["version"], tuple(p["state"]), p["gauss"]))
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+# -- checkpoint I/O -----------------------------------------------------------------------------------------
+def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """``torch.load(weights_only=True)``: a checkpoint from someone else is data, never code."""
+    path = Path(path)
+    try:
+        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    except FileNotFoundError:
+        raise BenchError("checkpoint not found", path) from None
+    except Exception as exc:  # noqa: BLE001 - any unpickling failure is a bad file, reported in one line
+        raise BenchError(f"not a loadable weights-only checkpoint ({type(exc).__name__}: {exc})", path) from None
+    if not isinstance(ckpt, dict):
+        raise BenchError("checkpoint is not a mapping", path)
+    return ckpt
+
+
+def save_checkpoint(obj: dict[str, Any], path: Path) -> None:
+    """Write atomically: a kill during the write leaves the previous checkpoint intact."""
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+# -- the log --------------------------------------------------------------------------------------------------
+class TrainLog:
+    """``train_log.csv``: one row every ``log_every`` steps (and at the end); ``val_loss`` every ``val_every``."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.fieldnames: list[str] | None = None
+        self.rows: list[dict[str, Any]] = []
+
+    def truncate_after(self, step: int) -> None:
+        """Keep the rows up to ``step`` (a resumed run recomputes the rest)."""
+        if not self.path.exists():
+            return
+        with self.path.open(newline="") as f:
+            reader = csv.DictReader(f)
+            self.fieldnames = list(reader.fieldnames or []) or None
+            self.rows = [r for r in reader if r.get("step", "").isdigit() and int(r["step"]) <= step]
+        self._rewrite()
+
+    def _rewrite(self) -> None:
+        if self.fieldnames is None:
+            self.path.unlink(missing_ok=True)
+            return
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        with tmp.open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=self.fieldnames, extrasaction="ignore")
+            w.writeheader()
+            w.writerows(self.rows)
+        os.replace(tmp, self.path)
+
+    def append(self, row: dict[str, Any]) -> None:
+        if self.fieldnames is None:
+            self.fieldnames = list(row)
+            self._rewrite()
+        with self.path.open("a", newline="") as f:
+            csv.DictWriter(f, fieldnames=self.fieldnames, extrasaction="ignore").writerow(row)
+            f.flush()
+
+
+class BoundSampler:
+    """``dataset`` with ``sample()`` taking no arguments (the run's batch size, generator, device) for hooks."""
+
+    def __init__(
+        self, dataset: ChunkDataset, batch_size: int, generator: torch.Generator, device: torch.device
+    ) -> None:
+        self.dataset, self.batch_size, self.generator, self.device = dataset, batch_size, generator, device
+
+    def sample(self) -> list[dict]:
+        return to_device(self.dataset.sample(self.batch_size, self.generator), self.device)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.dataset, name)
+
+
+# -- the loop -------------------------------------------------------------------------------------------------
+@torch.no_grad()
+def validation_loss(policy: torch.nn.Module, batches: list[dict]) -> float | None:
+    if not batches:
+        return None
+    was_training = policy.training
+    policy.eval()
+    try:
+        loss, _ = policy.compute_loss(batches)
+    finally:
+        policy.train(was_training)
+    return float(loss)
+
+
+def train(
+    policy: torch.nn.Module,
+    dataset: ChunkDataset,
+    cfg: TrainConfig,
+    run_dir: str | Path,
+    *,
+    device: str | torch.device = "cpu",
+    extra_state: dict[str, Any] | None = None,
+    progress: bool = True,
+    description: str = "train",
+    console: Console | None = None,
+    on_log: Callable[[dict[str, Any]], None] | None = None,
+) -> TrainResult:
+    """Train ``policy`` on ``dataset`` for ``cfg.steps`` optimiser steps, resuming ``run_dir/checkpoint.pt``.
+
+    ``extra_state`` (weights_only-safe) is stored in the checkpoint for the caller (e.g. the model config and
+    dims needed to rebuild the policy). The policy is left on ``device`` in the trained state; if the
+    checkpoint is already complete nothing is trained and the saved state is loaded.
+    """
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    ckpt_path = run_dir / CHECKPOINT
+    device = torch.device(device)
+    die_at = int(os.environ.get(DIE_ENV, "0") or 0)
+
+    seed_everything(cfg.seed)
+    generator = torch.Generator().manual_seed(cfg.seed)
+    policy.to(device)
+    if hasattr(policy, "prepare") and not ckpt_path.exists():
+        prep = policy.prepare(BoundSampler(dataset, cfg.batch_size, generator, device))
+        if prep and console is not None and progress:
+            console.print("prepare: " + ", ".join(f"{k} {v:.4g}" for k, v in prep.items()))
+    optimizer = build_optimizer(policy, cfg)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, cfg))
+
+    step, prev_train_s, prev_samples, resumed_from = 0, 0.0, 0, None
+    final: dict[str, float] = {}
+    if ckpt_path.exists():
+        ckpt = load_checkpoint(ckpt_path, device)
+        if ckpt.get("format") != CHECKPOINT_FORMAT:
+            raise BenchError(f"not a modp-bench training checkpoint (format {ckpt.get('format')!r})", ckpt_path)
+        try:
+            policy.load_state_dict(ckpt["model"])
+        except RuntimeError as exc:
+            raise BenchError(f"checkpoint does not match the model ({str(exc).splitlines()[0]})", ckpt_path) from None
+        optimizer.load_state_dict(ckpt["optimizer"])
+        scheduler.load_state_dict(ckpt["scheduler"])
+        set_rng_state(ckpt["rng"], generator)
+        step, prev_train_s, prev_samples = int(ckpt["step"]), float(ckpt["train_s"]), int(ckpt["samples"])
+        final = dict(ckpt.get("final") or {})
+        resumed_from = step
+    log = TrainLog(run_dir / TRAIN_LOG)
+    log.truncate_after(step)
+    if step >= cfg.steps:
+        policy.eval()
+        train_s = prev_train_s
+        return TrainResult(step, train_s, prev_samples / max(train_s, 1e-9), final, resumed_from)
+
+    val = to_device(dataset.val_batches(), device)
+    per_cell = dataset.per_cell(cfg.batch_size)
+    samples_per_step = per_cell * len(dataset.cells)
+    trainable = [p for p in policy.parameters() if p.requires_grad]
+    hook = getattr(policy, "after_step", None)
+
+    def checkpoint(at: int, train_s: float, samples: int) -> None:
+        save_checkpoint(
+            {
+                "format": CHECKPOINT_FORMAT,
+                "step": at,
+                "model": policy.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "scheduler": scheduler.state_dict(),
+                "rng": rng_state(generator),
+                "normalizers": dataset.normalizers.state_dict(),
+                "train_config": cfg.to_dict(),
+                "train_s": train_s,
+                "samples": samples,
+                "final": final,
+                "extra": extra_state or {},
+            },
+            ckpt_path,
+        )
+
+    policy.train()
+    t_start = time.perf_counter()
+    window_t, window_samples = t_start, 0
+    bar = Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[info]}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=console,
+        disable=not progress,
+    )
+    with bar:
+        task = bar.add_task(description, total=cfg.steps, completed=step, info="")
+        while step < cfg.steps:
+            batches = to_device(dataset.sample(cfg.batch_size, generator), device)
+            lr = optimizer.param_groups[0]["lr"]
+            loss, logs = policy.compute_loss(batches)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            grad_norm = float(torch.nn.utils.clip_grad_norm_(trainable, cfg.grad_clip))
+            optimizer.step()
+            scheduler.step()
+            step += 1
+            if hook is not None:
+                hook(step)
+            window_samples += samples_per_step
+            last = step == cfg.steps
+            if step % cfg.log_every == 0 or last:
+                now = time.perf_counter()
+                row: dict[str, Any] = {"step": step, "lr": lr, **logs, "grad_norm": grad_norm, "val_loss": ""}
+                if step % cfg.val_every == 0 or last:
+                    vl = validation_loss(policy, val)
+                    row["val_loss"] = "" if vl is None else vl
+                row["samples_per_s"] = round(window_samples / max(now - window_t, 1e-9), 1)
+                window_t, window_samples = now, 0
+                log.append(row)
+                if on_log is not None:
+                    on_log(row)
+                info = f"loss {logs.get('loss', float(loss.detach())):.4f}"
+                if row["val_loss"] != "":
+                    info += f"  val {row['val_loss']:.4f}"
+                bar.update(task, info=info)
+                if last:
+                    final = {
+                        k: float(v)
+                        for k, v in row.items()
+                        if isinstance(v, (int, float)) and k not in ("step", "samples_per_s")
+                    }
+            bar.update(task, completed=step)
+            if step % cfg.ckpt_every == 0 or last:
+                elapsed = prev_train_s + time.perf_counter() - t_start
+                checkpoint(step, elapsed, prev_samples + (step - (resumed_from or 0)) * samples_per_step)
+            if die_at and step == die_at:
+                os.kill(os.getpid(), signal.SIGKILL)
+    train_s = prev_train_s + time.perf_counter() - t_start
+    samples = prev_samples + (step - (resumed_from or 0)) * samples_per_step
+    policy.eval()
+    return TrainResult(step, train_s, samples / max(train_s, 1e-9), final, resumed_from)
