@@ -1,0 +1,428 @@
+"""``modp-bench report --suite metaworld``: the paper's Table 1 from finished MetaWorld runs, with Fig. 3's loss
+curves.
+
+Reads ``<runs>/<mode>/<method>/seed<k>/metrics.json`` (``"suite": "metaworld"``, ``"complete": true``) and
+``train_log.csv``, and writes ``<out>/leaderboard.md``, ``.csv``, ``.json``, ``table1_success.png`` and
+``loss_curves.png``. Rows are tasks (paper name and the v3 name we ran), columns are method × mode (HPT/MoDP ×
+finetune/scratch, as Table 1), each "ours" column beside the paper's figure for the same column.
+
+A task's rate pools the episodes of every seed (``k`` successes of ``n`` episodes) with the 95% Wilson interval
+(:func:`modp_bench.stats.pooled_rate`). The Average row is the mean over tasks of those rates: with two or more
+seeds its interval is the seed bootstrap of :func:`modp_bench.stats.seed_bootstrap_mean`; with one seed it is the
+Wilson interval of all episodes together (equal episodes per task make that mean the overall proportion).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from ..errors import BenchError
+from ..runtime import REPO_ROOT
+from .tasks import MT21, PAPER_AVERAGE, PAPER_COLUMNS, V3_TO_PAPER, paper_value
+
+DEFAULT_RUNS = REPO_ROOT / "results" / "metaworld" / "runs"
+DEFAULT_OUT = REPO_ROOT / "results" / "metaworld"
+MODES = ("finetune", "scratch")
+METHOD_LABEL = {"hpt": "HPT", "modp": "MoDP"}
+# Fig. 3's colours: MoDP red, HPT green.
+METHOD_COLOR = {"hpt": "tab:green", "modp": "tab:red"}
+
+
+# ---- loading -------------------------------------------------------------------------------------------------
+
+
+def find_runs(runs: Path) -> list[dict]:
+    """Complete MetaWorld runs under ``runs``; each dict is the metrics.json plus ``_dir``."""
+    runs = Path(runs)
+    if not runs.is_dir():
+        raise BenchError(
+            "no MetaWorld runs folder: run `modp-bench run --suite metaworld --method hpt` first", runs, "--runs"
+        )
+    found = []
+    for path in sorted(runs.glob("*/*/seed*/metrics.json")):
+        try:
+            m = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise BenchError(f"unreadable metrics.json ({exc})", path, "metrics") from None
+        if not isinstance(m, dict) or m.get("suite") != "metaworld":
+            raise BenchError("not a MetaWorld run (suite != 'metaworld')", path, "suite")
+        if not m.get("complete"):
+            continue
+        for key in ("method", "mode", "seed", "cells"):
+            if key not in m:
+                raise BenchError(f"missing field {key!r}", path, key)
+        m["_dir"] = str(path.parent)
+        found.append(m)
+    if not found:
+        raise BenchError(
+            "no complete MetaWorld runs (metrics.json with complete: true) under this folder", runs, "--runs"
+        )
+    return found
+
+
+def _column_order(cols: set[tuple[str, str]]) -> list[tuple[str, str]]:
+    paper = [c for c in PAPER_COLUMNS if c in cols]
+    rest = sorted(c for c in cols if c not in PAPER_COLUMNS)
+    return paper + rest
+
+
+def build_table(runs: list[dict]) -> dict:
+    """Per (method, mode) column: per-task pooled rates with intervals, the average, and the paper's figures."""
+    from ..stats import pooled_rate, seed_bootstrap_mean, wilson_interval
+
+    by_col: dict[tuple[str, str], list[dict]] = {}
+    for r in runs:
+        by_col.setdefault((r["method"], r["mode"]), []).append(r)
+    tasks = [t for t in MT21 if any(t in r["cells"] for r in runs)]
+    extra = sorted({t for r in runs for t in r["cells"]} - set(MT21))
+    if extra:
+        raise BenchError(f"tasks outside Table 1 in runs: {', '.join(extra)}", runs[0]["_dir"], "cells")
+    columns = []
+    for method, mode in _column_order(set(by_col)):
+        col_runs = sorted(by_col[(method, mode)], key=lambda r: r["seed"])
+        cells = {}
+        for t in tasks:
+            k = sum(int(r["cells"][t]["successes_once"]) for r in col_runs if t in r["cells"])
+            n = sum(int(r["cells"][t]["episodes"]) for r in col_runs if t in r["cells"])
+            if n == 0:
+                continue
+            est = pooled_rate(k, n)
+            cells[t] = {
+                "successes": k,
+                "episodes": n,
+                "seeds": sum(1 for r in col_runs if t in r["cells"]),
+                "rate": est.value,
+                "low": est.low,
+                "high": est.high,
+                "paper": paper_value(t, method, mode),
+            }
+        avg = None
+        if cells:
+            covered = [t for t in tasks if t in cells]
+            full = [r for r in col_runs if all(t in r["cells"] for t in covered)]
+            if len(full) >= 2:
+                import numpy as np
+
+                s = np.array([[r["cells"][t]["successes_once"] for t in covered] for r in full])
+                e = np.array([[r["cells"][t]["episodes"] for t in covered] for r in full])
+                est = seed_bootstrap_mean(s, e)
+                value, low, high, how = est.value, est.low, est.high, est.method
+            else:
+                value = sum(cells[t]["rate"] for t in covered) / len(covered)
+                k = sum(cells[t]["successes"] for t in covered)
+                n = sum(cells[t]["episodes"] for t in covered)
+                low, high = wilson_interval(k, n)
+                how = "wilson 95% over all episodes (one seed)"
+            paper_rows = [cells[t]["paper"] for t in covered]
+            if any(p is None for p in paper_rows):
+                paper_avg, paper_how = None, "no paper column"
+            elif len(covered) == len(MT21):
+                paper_avg, paper_how = PAPER_AVERAGE[PAPER_COLUMNS.index((method, mode))], "as printed in Table 1"
+            else:
+                paper_avg, paper_how = sum(paper_rows) / len(paper_rows), f"mean of Table 1 over these {len(covered)}"
+            avg = {
+                "rate": value,
+                "low": low,
+                "high": high,
+                "interval": how,
+                "tasks": len(covered),
+                "paper": paper_avg,
+                "paper_note": paper_how,
+            }
+        columns.append(
+            {
+                "method": method,
+                "mode": mode,
+                "seeds": [r["seed"] for r in col_runs],
+                "runs": [_run_summary(r) for r in col_runs],
+                "cells": cells,
+                "average": avg,
+            }
+        )
+    return {"tasks": tasks, "columns": columns}
+
+
+def _run_summary(r: dict) -> dict:
+    prov = r.get("provenance", {})
+    return {
+        "dir": _rel(r["_dir"]),
+        "method": r["method"],
+        "mode": r["mode"],
+        "seed": r["seed"],
+        "profile": r.get("profile"),
+        "train_steps": r.get("train_steps"),
+        "demos_per_task": r.get("demos_per_task"),
+        "timing": r.get("timing", {}),
+        "command": prov.get("command"),
+        "commit": prov.get("commit"),
+        "avg_success_once": r.get("avg_success_once"),
+    }
+
+
+def _rel(path: str | Path) -> str:
+    p = Path(path).resolve()
+    try:
+        return str(p.relative_to(REPO_ROOT))
+    except ValueError:
+        return str(p)
+
+
+# ---- writing -------------------------------------------------------------------------------------------------
+
+
+def _label(method: str, mode: str) -> str:
+    return f"{METHOD_LABEL.get(method, method)} {mode}"
+
+
+def _fmt(rate: float | None, low: float | None = None, high: float | None = None) -> str:
+    if rate is None:
+        return "—"
+    if low is None or high is None:
+        return f"{rate:.2f}"
+    return f"{rate:.2f} [{low:.2f}, {high:.2f}]"
+
+
+def write_markdown(table: dict, path: Path, footer: str) -> None:
+    cols = table["columns"]
+    head = ["Task (paper → MetaWorld 3.1.1)"]
+    for c in cols:
+        head += [f"{_label(c['method'], c['mode'])} — ours", "paper"]
+    lines = [
+        "# MetaWorld MT21: the paper's Table 1, reproduced",
+        "",
+        "Success rate = fraction of evaluation episodes with `info['success']` at any step (an episode ends at its",
+        "first success or at 500 steps), pooled over seeds, with the 95% Wilson interval in brackets.",
+        "Each **ours** column is our run; the **paper** column beside it is the paper's Table 1 for the same method",
+        "and training mode (transcribed, not re-measured). The paper ran MetaWorld v2 tasks; MetaWorld 3.1.1 has",
+        "only v3 (docs/metaworld.md).",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + "|".join(["---"] + ["---:"] * (len(head) - 1)) + "|",
+    ]
+    for t in table["tasks"]:
+        row = [f"{V3_TO_PAPER[t]} → {t}"]
+        for c in cols:
+            cell = c["cells"].get(t)
+            if cell is None:
+                row += ["—", _fmt(paper_value(t, c["method"], c["mode"]))]
+            else:
+                row += [_fmt(cell["rate"], cell["low"], cell["high"]), _fmt(cell["paper"])]
+        lines.append("| " + " | ".join(row) + " |")
+    avg_row = ["**Average**"]
+    for c in cols:
+        a = c["average"]
+        avg_row += [f"**{_fmt(a['rate'], a['low'], a['high'])}**" if a else "—", _fmt(a["paper"] if a else None)]
+    lines.append("| " + " | ".join(avg_row) + " |")
+    lines += ["", "Average row: ours is the mean over the tasks of that column;"]
+    for c in cols:
+        a = c["average"]
+        if a:
+            lines.append(
+                f"- {_label(c['method'], c['mode'])}: {a['tasks']} tasks, interval: {a['interval']}; "
+                f"paper: {a['paper_note']}."
+            )
+    if len(table["tasks"]) == len(MT21):
+        lines.append(
+            "- The paper's printed averages (0.53 / 0.79 / 0.68 / 0.84) are shown as printed; the means of its rows "
+            "are " + " / ".join(f"{_paper_row_mean(m, md):.3f}" for m, md in PAPER_COLUMNS) + "."
+        )
+    lines += ["", "## Runs", "", "| column | seed | profile | train steps | demos/task | train s | eval s | command |"]
+    lines.append("|---|---:|---|---:|---:|---:|---:|---|")
+    for c in cols:
+        for r in c["runs"]:
+            tm = r["timing"] or {}
+            lines.append(
+                f"| {_label(c['method'], c['mode'])} | {r['seed']} | {r['profile']} | {r['train_steps']} | "
+                f"{r['demos_per_task']} | {_num(tm.get('train_s'))} | {_num(tm.get('eval_s'))} | "
+                f"`{r['command']}` (commit `{r['commit']}`) |"
+            )
+    lines += [
+        "",
+        "Figures: `table1_success.png` (ours vs paper per task), `loss_curves.png` (train/validation loss per logged "
+        "step, like the paper's Fig. 3).",
+    ]
+    path.write_text("\n".join(lines) + "\n" + footer)
+
+
+def _paper_row_mean(method: str, mode: str) -> float:
+    return sum(paper_value(t, method, mode) for t in MT21) / len(MT21)
+
+
+def _nan(x: float | None) -> float:
+    return math.nan if x is None else x
+
+
+def _num(x) -> str:
+    return "—" if x is None else f"{float(x):.0f}"
+
+
+def write_csv(table: dict, path: Path) -> None:
+    import pandas as pd
+
+    rows = []
+    for c in table["columns"]:
+        for t in table["tasks"]:
+            cell = c["cells"].get(t)
+            if cell is None:
+                continue
+            rows.append(
+                {
+                    "task": t,
+                    "paper_task": V3_TO_PAPER[t],
+                    "method": c["method"],
+                    "mode": c["mode"],
+                    "seeds": cell["seeds"],
+                    "episodes": cell["episodes"],
+                    "successes": cell["successes"],
+                    "success_once": cell["rate"],
+                    "ci_low": cell["low"],
+                    "ci_high": cell["high"],
+                    "paper": cell["paper"],
+                }
+            )
+        a = c["average"]
+        if a:
+            rows.append(
+                {
+                    "task": "average",
+                    "paper_task": "Average",
+                    "method": c["method"],
+                    "mode": c["mode"],
+                    "seeds": len(c["seeds"]),
+                    "episodes": None,
+                    "successes": None,
+                    "success_once": a["rate"],
+                    "ci_low": a["low"],
+                    "ci_high": a["high"],
+                    "paper": a["paper"],
+                }
+            )
+    df = pd.DataFrame(rows)
+    for col in ("seeds", "episodes", "successes"):
+        df[col] = df[col].astype("Int64")
+    df.to_csv(path, index=False, float_format="%.4f")
+
+
+def load_loss_curves(run_dir: Path):
+    """``train_log.csv`` of a run as a DataFrame with ``step``, ``loss`` and, where logged, ``val_loss``."""
+    import pandas as pd
+
+    path = Path(run_dir) / "train_log.csv"
+    if not path.exists():
+        return None
+    df = pd.read_csv(path)
+    if "step" not in df.columns or "loss" not in df.columns:
+        raise BenchError("train_log.csv needs columns step and loss", path, "columns")
+    return df
+
+
+def plot_loss_curves(runs: list[dict], path: Path) -> bool:
+    """Train (dashed) and validation (solid) loss per logged step for each method × mode, one panel per mode,
+    with an inset on the second half of training (as Fig. 3). Returns False when no run has a log."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    curves = []
+    for r in sorted(runs, key=lambda r: (r["mode"], r["method"], r["seed"])):
+        df = load_loss_curves(Path(r["_dir"]))
+        if df is not None and len(df):
+            curves.append((r, df))
+    if not curves:
+        return False
+    modes = [m for m in MODES if any(r["mode"] == m for r, _ in curves)] + sorted(
+        {r["mode"] for r, _ in curves} - set(MODES)
+    )
+    fig, axes = plt.subplots(1, len(modes), figsize=(6.5 * len(modes), 4.2), squeeze=False)
+    for ax, mode in zip(axes[0], modes, strict=True):
+        inset = ax.inset_axes([0.45, 0.42, 0.5, 0.45])
+        for r, df in curves:
+            if r["mode"] != mode:
+                continue
+            color = METHOD_COLOR.get(r["method"])
+            name = f"{METHOD_LABEL.get(r['method'], r['method'])} s{r['seed']}"
+            late = df[df["step"] >= df["step"].max() / 2]
+            ax.plot(df["step"], df["loss"], ls="--", color=color, alpha=0.8, label=f"{name} train")
+            inset.plot(late["step"], late["loss"], ls="--", color=color, alpha=0.8)
+            if "val_loss" in df.columns and df["val_loss"].notna().any():
+                v = df.dropna(subset=["val_loss"])
+                lv = v[v["step"] >= df["step"].max() / 2]
+                ax.plot(v["step"], v["val_loss"], ls="-", color=color, label=f"{name} val")
+                inset.plot(lv["step"], lv["val_loss"], ls="-", color=color)
+        ax.set_title(f"MetaWorld, {mode}")
+        ax.set_xlabel("training step")
+        ax.set_ylabel("action loss")
+        ax.set_yscale("log")
+        inset.set_yscale("log")
+        inset.tick_params(labelsize=7)
+        inset.set_title("second half", fontsize=8)
+        ax.legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return True
+
+
+def plot_success(table: dict, path: Path) -> None:
+    """Per-task success (ours with Wilson interval, paper as hollow markers), one bar group per task."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    tasks, cols = table["tasks"], table["columns"]
+    x = np.arange(len(tasks))
+    width = 0.8 / max(len(cols), 1)
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.6 * len(tasks) + 2), 4.5))
+    for j, c in enumerate(cols):
+        xs = x - 0.4 + width * (j + 0.5)
+        rate = np.array([c["cells"].get(t, {}).get("rate", math.nan) for t in tasks])
+        low = np.array([c["cells"].get(t, {}).get("low", math.nan) for t in tasks])
+        high = np.array([c["cells"].get(t, {}).get("high", math.nan) for t in tasks])
+        paper = np.array([_nan(paper_value(t, c["method"], c["mode"])) for t in tasks], dtype=float)
+        color = METHOD_COLOR.get(c["method"])
+        alpha = 1.0 if c["mode"] == "scratch" else 0.55
+        ax.bar(xs, rate, width, color=color, alpha=alpha, label=f"{_label(c['method'], c['mode'])} (ours)")
+        ax.errorbar(xs, rate, yerr=[rate - low, high - rate], fmt="none", ecolor="black", lw=0.8, capsize=2)
+        ax.scatter(xs, paper, marker="_", s=120, color="black", zorder=3)
+    ax.scatter([], [], marker="_", s=120, color="black", label="paper (Table 1)")
+    ax.set_xticks(x)
+    ax.set_xticklabels([t.removesuffix("-v3") for t in tasks], rotation=60, ha="right", fontsize=8)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("success rate (any step)")
+    ax.set_title("MetaWorld MT21: ours (bars, 95% Wilson) vs the paper's Table 1 (black ticks)")
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def report_metaworld(runs: Path | None, out: Path | None) -> dict:
+    """Write leaderboard.md/.csv/.json, table1_success.png and loss_curves.png; returns the table."""
+    from ..provenance import collect, markdown_footer
+
+    runs_dir = Path(runs) if runs is not None else DEFAULT_RUNS
+    out_dir = Path(out) if out is not None else DEFAULT_OUT
+    found = find_runs(runs_dir)
+    table = build_table(found)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    prov = collect()
+    has_curves = plot_loss_curves(found, out_dir / "loss_curves.png")
+    plot_success(table, out_dir / "table1_success.png")
+    write_markdown(table, out_dir / "leaderboard.md", markdown_footer(prov))
+    write_csv(table, out_dir / "leaderboard.csv")
+    payload = {
+        "suite": "metaworld",
+        "metric": "success_once",
+        "tasks": table["tasks"],
+        "paper_names": {t: V3_TO_PAPER[t] for t in table["tasks"]},
+        "columns": table["columns"],
+        "figures": ["table1_success.png"] + (["loss_curves.png"] if has_curves else []),
+        "provenance": prov,
+    }
+    (out_dir / "leaderboard.json").write_text(json.dumps(payload, indent=1))
+    return table

@@ -1,0 +1,415 @@
+"""``modp-bench run --suite metaworld``: one multi-task policy over the selected MetaWorld tasks (paper Table 1).
+
+The policy is the method's own (``baselines/<method>.yaml``: HPTPolicy, or MoDPPolicy on an HPT π_base) with
+state observations, agent key ``"sawyer"`` (the one robot) and env key = the task name, so there is one agent
+stem and one head, and one env stem per task. MoDP's agent prototypes therefore see a single embodiment while
+its env prototypes are shared over the tasks (docs/metaworld.md, "What plays agent and environment").
+
+Training is :func:`modp_bench.train.train` on a :class:`~modp_bench.data.dataset.ChunkDataset` over the cells
+``("sawyer", task)``, with about 10% of each task's demonstrations held out for the validation loss logged in
+``train_log.csv`` (Fig. 3). Evaluation is :func:`modp_bench.metaworld_suite.env.evaluate_task`: 30 seeded episodes
+per task, success at any step.
+
+Modes: ``scratch`` (default) trains everything from random initialisation; ``finetune`` (``--init PATH``, with
+``--freeze-trunk`` for the paper's setting) starts the trunk from a pretrained HPT trunk read from a local file.
+The run folder is ``<out>/<mode>/<method>/seed<k>/`` with config.yaml, train_log.csv, checkpoint.pt,
+eval_tasks.json (tasks evaluated so far) and, last, metrics.json (``"suite": "metaworld"``, ``cells`` keyed by
+task). A complete run is skipped; a partial one resumes; a folder holding another config is an error.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+import yaml
+from rich.console import Console
+
+from .. import provenance
+from ..errors import BenchError
+from ..runtime import REPO_ROOT
+from .collect import DEFAULT_OUT as DEFAULT_DEMOS
+from .collect import load_task_episodes
+from .env import AGENT_ID, MAX_STEPS, evaluate_task
+from .tasks import check_installed, parse_tasks
+
+DEFAULT_RUNS = REPO_ROOT / "results" / "metaworld" / "runs"
+CONFIG = "config.yaml"
+METRICS = "metrics.json"
+EVAL_PARTIAL = "eval_tasks.json"
+VAL_FRACTION = 0.10
+#: MetaWorld settings applied over the method file before the user's ``--set`` (which wins). The grid's
+#: batch of 80 spreads over 20 cells; with 21 tasks we keep 8 samples per task per step.
+MW_OVERRIDES: dict[str, dict[str, str]] = {
+    "quick": {"train.batch_size": "168", "train.steps": "2000", "train.val_every": "100"},
+    "paper": {"train.batch_size": "1024"},
+}
+_LOCATION_KEYS = ("demos", "device")
+
+
+def run_dir_of(out: Path, mode: str, method: str, seed: int) -> Path:
+    return Path(out) / mode / method / f"seed{seed}"
+
+
+class TaskActor:
+    """A trained policy on one task for :func:`evaluate_task`: batched, normalised observations in, the first
+    action of the predicted chunk out (HPT executes the first action), de-normalised to the env's units."""
+
+    def __init__(self, policy: torch.nn.Module, normalizers, task: str, device: torch.device) -> None:
+        try:
+            normalizers.check(AGENT_ID, task)
+        except KeyError as exc:
+            raise BenchError(str(exc.args[0]), None, f"task {task}") from None
+        self.policy, self.task, self.device = policy.eval(), task, device
+        self.na = normalizers.agent_obs[AGENT_ID]
+        self.ne = normalizers.env_obs[task]
+        self.nact = normalizers.actions[AGENT_ID]
+
+    @torch.inference_mode()
+    def __call__(self, agent_obs, env_obs):
+        a = self.na.normalize(torch.from_numpy(agent_obs).to(self.device))
+        e = self.ne.normalize(torch.from_numpy(env_obs).to(self.device))
+        chunk = self.policy(a, e, AGENT_ID, self.task)
+        return self.nact.denormalize(chunk[:, 0].float().cpu()).numpy()
+
+
+def _resolve(
+    method: str,
+    profile: str,
+    steps: int | None,
+    episodes: int | None,
+    overrides: dict[str, str] | None,
+) -> tuple[dict[str, Any], Path]:
+    from ..methods import resolve_method
+
+    user = dict(overrides or {})
+    merged = {**MW_OVERRIDES.get(profile, {}), **user}
+    if steps is not None:
+        merged.pop("train.steps", None)
+    cfg, path = resolve_method(method, profile, steps, episodes, merged)
+    if cfg.get("policy") not in ("hpt", "modp"):
+        raise BenchError(
+            f"method {method!r} (policy {cfg.get('policy')!r}) cannot run on MetaWorld: use hpt, modp or a "
+            "variant of them",
+            path,
+            "--method",
+        )
+    return cfg, path
+
+
+def _check_run_dir(run_dir: Path, cfg: dict[str, Any], console: Console) -> dict[str, Any] | None:
+    """A complete run with this config -> its metrics; another config in the folder -> BenchError."""
+    cfg_path = run_dir / CONFIG
+    if cfg_path.exists():
+        try:
+            saved = yaml.safe_load(cfg_path.read_text()) or {}
+        except yaml.YAMLError:
+            raise BenchError("unreadable config.yaml in an existing run folder", cfg_path) from None
+        here = json.loads(json.dumps({k: v for k, v in cfg.items() if k not in _LOCATION_KEYS}))
+        there = {k: v for k, v in saved.items() if k not in _LOCATION_KEYS}
+        diff = sorted(k for k in set(here) | set(there) if here.get(k) != there.get(k))
+        if diff:
+            raise BenchError(
+                f"this run folder holds a different config ({diff[0]!r} differs); use another --out or delete "
+                "the folder to start over",
+                cfg_path,
+                diff[0],
+            )
+    metrics_path = run_dir / METRICS
+    if metrics_path.exists():
+        try:
+            metrics = json.loads(metrics_path.read_text())
+        except json.JSONDecodeError:
+            metrics = {}
+        if metrics.get("complete"):
+            console.print(
+                f"already complete: {run_dir} (average success {metrics.get('avg_success_once', 0):.2f}; "
+                "delete the folder to rerun)"
+            )
+            return metrics
+    return None
+
+
+def _load_episodes(demos: Path, tasks: list[str]) -> dict[tuple[str, str], list]:
+    from .collect import task_paths
+
+    missing = [t for t in tasks if not task_paths(demos, t)[1].exists()]
+    if missing:
+        names = ",".join(missing)
+        out = "" if Path(demos).resolve() == DEFAULT_DEMOS.resolve() else f" --out {demos}"
+        raise BenchError(
+            f"no demonstrations for {len(missing)} task(s) ({names}); collect them first: "
+            f"modp-bench collect --suite metaworld --tasks {names}{out}",
+            demos,
+            "--demos",
+        )
+    return {(AGENT_ID, t): load_task_episodes(demos, t) for t in tasks}
+
+
+def run_metaworld(
+    method: str,
+    seed: int = 0,
+    profile: str = "quick",
+    steps: int | None = None,
+    episodes: int = 30,
+    out: Path | None = None,
+    demos: Path | None = None,
+    init: Path | None = None,
+    freeze_trunk: bool = False,
+    overrides: dict[str, str] | None = None,
+    device: str = "auto",
+    tasks: str = "mt21",
+    console: Console | None = None,
+    progress: bool = True,
+    **_grid_only: Any,
+) -> dict[str, Any]:
+    """Train ``method`` on the MetaWorld tasks and evaluate it on the same tasks; returns metrics.json's dict.
+
+    Grid-only options of ``modp-bench run`` (``--group``, ``--protocol``, ``--splits``, ``--grid``) are ignored.
+    """
+    from ..run import resolve_device
+
+    console = console or Console()
+    names = parse_tasks(tasks)
+    if seed < 0:
+        raise BenchError("must be non-negative", None, "--seed")
+    if freeze_trunk and init is None:
+        raise BenchError("--freeze-trunk needs a pretrained trunk: give --init PATH", None, "--freeze-trunk")
+    if init is not None and not Path(init).is_file():
+        raise BenchError("file not found", init, "--init")
+    cfg, method_file = _resolve(method, profile, steps, episodes, overrides)
+    dev = resolve_device(device)
+    check_installed(names)
+    demos = Path(demos) if demos is not None else DEFAULT_DEMOS
+    out = Path(out) if out is not None else DEFAULT_RUNS
+    mode = "finetune" if init is not None else "scratch"
+    episodes_by_cell = _load_episodes(demos, names)
+    n_demos = {t: len(episodes_by_cell[(AGENT_ID, t)]) for t in names}
+    if "data.val_episodes" not in (overrides or {}):
+        cfg.setdefault("data", {})["val_episodes"] = max(1, math.ceil(VAL_FRACTION * min(n_demos.values())))
+    cfg["eval"] = {"episodes": int(cfg.get("eval", {}).get("episodes", episodes)), "stop_at_success": True}
+    cfg["eval"]["max_steps"] = MAX_STEPS
+    cfg.update(
+        suite="metaworld",
+        mode=mode,
+        seed=int(seed),
+        tasks=names,
+        agent=AGENT_ID,
+        init=str(init) if init is not None else None,
+        freeze_trunk=bool(freeze_trunk),
+        demos_per_task=n_demos,
+        demos=str(demos),
+        device=str(dev),
+    )
+    cfg["train"]["seed"] = int(seed)
+    run_dir = run_dir_of(out, mode, method, seed)
+    done = _check_run_dir(run_dir, cfg, console)
+    if done is not None:
+        return done
+
+    base = None  # (HPT policy, its normalisers) for MoDP
+    if cfg["policy"] == "modp":
+        base = _modp_base(cfg, out, demos, steps, episodes, init, freeze_trunk, overrides, device, console, progress)
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / CONFIG).write_text(
+        f"# Resolved config of `{provenance.command_line()}` (method file {method_file.name}).\n"
+        + yaml.safe_dump(cfg, sort_keys=False)
+    )
+    console.print(f"[bold]{method}[/] MetaWorld {mode}, {len(names)} task(s), seed {seed}: {run_dir}")
+    policy, normalizers, train_info = _train(cfg, method_file, episodes_by_cell, base, run_dir, dev, console, progress)
+    cells, eval_s = _evaluate(policy, normalizers, names, int(cfg["eval"]["episodes"]), run_dir, dev, console, progress)
+    metrics = _metrics(cfg, cells, train_info, eval_s)
+    tmp = run_dir / (METRICS + ".tmp")
+    tmp.write_text(json.dumps(metrics, indent=1) + "\n")
+    os.replace(tmp, run_dir / METRICS)
+    _print_table(console, f"{method} - MetaWorld {mode} - seed {seed}", cells)
+    console.print(
+        f"train {train_info['train_s']:.0f} s ({train_info['samples_per_s']:.0f} samples/s), eval {eval_s:.0f} s; "
+        f"wrote {run_dir / METRICS}"
+    )
+    return metrics
+
+
+def _modp_base(cfg, out, demos, steps, episodes, init, freeze_trunk, overrides, device, console, progress):
+    """π_base for MoDP and its normalisers: the HPT run of the same mode and seed (run first when missing), as on
+    the grid."""
+    from ..run import load_hpt_run
+
+    base_method = str(cfg.get("base_method", "hpt"))
+    base_dir = run_dir_of(out, cfg["mode"], base_method, int(cfg["seed"]))
+    if not (base_dir / METRICS).exists():
+        console.print(f"MoDP needs its HPT base run: running {base_method} first ({base_dir})")
+        run_metaworld(
+            method=base_method,
+            seed=int(cfg["seed"]),
+            profile=cfg["profile"],
+            steps=steps,
+            episodes=episodes,
+            out=out,
+            demos=demos,
+            init=init,
+            freeze_trunk=freeze_trunk,
+            overrides={k: v for k, v in (overrides or {}).items() if not k.startswith("modp.")},
+            device=device,
+            tasks=",".join(cfg["tasks"]),
+            console=console,
+            progress=progress,
+        )
+    base_cfg = yaml.safe_load((base_dir / CONFIG).read_text()) or {}
+    if base_cfg.get("tasks") != cfg["tasks"]:
+        raise BenchError(
+            f"the HPT base run was trained on other tasks ({len(base_cfg.get('tasks') or [])}); use the same --tasks",
+            base_dir / CONFIG,
+            "tasks",
+        )
+    return load_hpt_run(base_dir, torch.device(cfg["device"]))
+
+
+def _train(cfg, method_file, episodes_by_cell, base, run_dir, dev, console, progress):
+    from ..data.dataset import ChunkDataset
+    from ..run import build_hpt, load_pretrained_trunk
+    from ..train import TrainConfig, seed_everything, train
+
+    train_cfg = TrainConfig.from_dict(cfg["train"], str(method_file))
+    horizon = int(cfg["model"]["horizon"])
+    base_norm = base[1] if base is not None else None
+    dataset = ChunkDataset(episodes_by_cell, horizon, int(cfg["data"]["val_episodes"]), base_norm)
+    dims = dataset.dims()
+    seed_everything(int(cfg["seed"]))
+    if cfg["policy"] == "hpt":
+        policy = build_hpt(cfg["model"], dims, method_file)
+        if cfg["init"] is not None:
+            load_pretrained_trunk(policy, Path(cfg["init"]), console)
+        trunk = policy.trunk
+    else:
+        from ..models.modp import MoDPPolicy
+
+        policy = MoDPPolicy.from_base(base[0], cfg.get("modp"), str(method_file))
+        trunk = policy.base.trunk
+    if cfg["freeze_trunk"]:
+        for p in trunk.parameters():
+            p.requires_grad_(False)
+    n_params = sum(p.numel() for p in policy.parameters())
+    n_val = sum(len(v) for v in dataset.val_episodes.values())
+    console.print(
+        f"{len(dataset.cells)} tasks, {sum(dataset.n_samples().values())} training samples "
+        f"({n_val} episodes held out for validation), {n_params / 1e6:.2f}M parameters, {train_cfg.steps} steps x "
+        f"{dataset.per_cell(train_cfg.batch_size)} samples/task on {dev}"
+    )
+    extra = {"model": dict(cfg["model"]), "dims": [dict(d) for d in dims], "policy": cfg["policy"]}
+    res = train(
+        policy,
+        dataset,
+        train_cfg,
+        run_dir,
+        device=dev,
+        extra_state=extra,
+        progress=progress,
+        console=console,
+        description=f"train {cfg['method']}",
+    )
+    if res.resumed_from:
+        console.print(f"resumed from step {res.resumed_from}")
+    info = {"train_s": res.train_s, "samples_per_s": res.samples_per_s, "final": res.final}
+    info["resumed_from"] = res.resumed_from
+    return policy, dataset.normalizers, info
+
+
+def _evaluate(policy, normalizers, tasks, episodes, run_dir, dev, console, progress):
+    """Evaluate every task, saving each finished task to eval_tasks.json (a rerun skips it)."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    partial = run_dir / EVAL_PARTIAL
+    done: dict[str, Any] = {}
+    if partial.exists():
+        saved = json.loads(partial.read_text())
+        if saved.get("episodes") == episodes:
+            done = saved.get("cells", {})
+    cells: dict[str, dict[str, Any]] = {}
+    bar = Progress(
+        TextColumn("[bold]eval {task.fields[name]}"),
+        BarColumn(),
+        TextColumn("step {task.completed:.0f}/{task.total:.0f}"),
+        TimeElapsedColumn(),
+        console=console,
+        disable=not progress,
+    )
+    with bar:
+        for t in tasks:
+            if t in done:
+                cells[t] = done[t]
+                continue
+            t0 = time.perf_counter()
+            job = bar.add_task("eval", total=MAX_STEPS, name=t)
+            summary = evaluate_task(
+                t,
+                TaskActor(policy, normalizers, t, dev),
+                episodes,
+                on_step=lambda s, job=job: bar.update(job, completed=s + 1),
+            )
+            summary["wall_s"] = round(time.perf_counter() - t0, 3)
+            bar.update(job, description=f"{summary['successes_once']}/{episodes}")
+            bar.remove_task(job)
+            console.print(f"{t}: {summary['successes_once']}/{episodes} ({summary['wall_s']:.0f} s)")
+            cells[t] = done[t] = summary
+            tmp = partial.with_name(partial.name + ".tmp")
+            tmp.write_text(json.dumps({"episodes": episodes, "cells": done}, indent=1))
+            os.replace(tmp, partial)
+    eval_s = float(sum(c.get("wall_s", 0.0) for c in cells.values()))
+    return cells, eval_s
+
+
+def _metrics(cfg, cells, train_info, eval_s) -> dict[str, Any]:
+    n = len(cells)
+    once = sum(c["success_once"] for c in cells.values()) / n if n else 0.0
+    end = sum(c["success_at_end"] for c in cells.values()) / n if n else 0.0
+    env_steps = sum(c.get("mean_steps", 0.0) * c["episodes"] for c in cells.values())
+    return {
+        "suite": "metaworld",
+        "method": cfg["method"],
+        "mode": cfg["mode"],
+        "seed": cfg["seed"],
+        "profile": cfg["profile"],
+        "train_steps": int(cfg["train"]["steps"]),
+        "tasks": cfg["tasks"],
+        "demos_per_task": min(cfg["demos_per_task"].values()),
+        "val_episodes_per_task": int(cfg["data"]["val_episodes"]),
+        "init": cfg["init"],
+        "freeze_trunk": cfg["freeze_trunk"],
+        "cells": {k: {kk: vv for kk, vv in v.items() if kk != "wall_s"} for k, v in cells.items()},
+        "avg_success_once": once,
+        "avg_success_at_end": end,
+        "final_losses": {k: v for k, v in train_info["final"].items() if k != "lr"},
+        "timing": {
+            "train_s": round(float(train_info["train_s"]), 2),
+            "eval_s": round(float(eval_s), 2),
+            "samples_per_s": round(float(train_info["samples_per_s"]), 1),
+            "eval_env_steps_per_s": round(env_steps / eval_s, 1) if eval_s > 0 else 0.0,
+            "eval_s_per_task": {k: v.get("wall_s") for k, v in cells.items()},
+            "resumed_from_step": train_info["resumed_from"],
+            "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        },
+        "provenance": provenance.collect(),
+        "complete": True,
+    }
+
+
+def _print_table(console: Console, title: str, cells: dict[str, dict[str, Any]]) -> None:
+    from rich.table import Table
+
+    table = Table(title=title)
+    for col in ("task", "success (any step)", "mean steps"):
+        table.add_column(col, justify="left" if col == "task" else "right")
+    for t, c in cells.items():
+        table.add_row(t, f"{c['success_once']:.2f} ({c['successes_once']}/{c['episodes']})", f"{c['mean_steps']:.0f}")
+    if cells:
+        table.add_section()
+        avg = sum(c["success_once"] for c in cells.values()) / len(cells)
+        table.add_row("average", f"{avg:.2f}", "")
+    console.print(table)
