@@ -22,6 +22,7 @@ import json
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -134,11 +135,21 @@ def load_task_rollouts(demos_dir: Path, task: str, limit: int | None = None) -> 
     return out
 
 
-def load_task_episodes(demos_dir: Path, task: str, limit: int | None = None) -> list:
-    """A task's demonstrations as :class:`modp_bench.data.store.Episode` (obs aligned with actions, the final
-    observation dropped; agent/env split as :func:`modp_bench.metaworld_suite.env.split_obs`)."""
-    from ..data.store import Episode
+@dataclass
+class Episode:
+    """One demonstration with the fields of the trajectory store's ``Episode`` (docs/architecture.md):
+    ``agent_obs [T, 8]``, ``env_obs [T, 31]``, ``actions [T, 4]`` (obs aligned with actions), seed, success."""
 
+    agent_obs: np.ndarray
+    env_obs: np.ndarray
+    actions: np.ndarray
+    seed: int
+    success: bool
+
+
+def load_task_episodes(demos_dir: Path, task: str, limit: int | None = None) -> list[Episode]:
+    """A task's demonstrations as :class:`Episode` (the final observation dropped; agent/env split as
+    :func:`modp_bench.metaworld_suite.env.split_obs`)."""
     episodes = []
     for r in load_task_rollouts(demos_dir, task, limit):
         agent_obs, env_obs = split_obs(r["obs"][:-1])
