@@ -56,7 +56,7 @@ if ! "$VPY" -c 'import torch' >/dev/null 2>&1; then
     || "$VPY" -m pip install -q "torch==$TORCH_VERSION" --index-url https://download.pytorch.org/whl/cpu
 fi
 say "installing modp-bench and its dependencies"
-"$VPY" -m pip install -q -e "$ROOT[dev]"
+"$VPY" -m pip install -q -e "$ROOT[${EXTRAS:-dev,ray}]"
 
 # --- 3. ManiSkill assets ----------------------------------------------------------------------------
 # MS_ASSET_DIR set: used as is. Else a project-local copy of ../shared/maniskill_assets when present.
