@@ -88,10 +88,26 @@ def _resolve(
     from ..methods import resolve_method
 
     user = dict(overrides or {})
+    max_steps_text = user.pop("eval.max_steps", None)
     merged = {**MW_OVERRIDES.get(profile, {}), **user}
     if steps is not None:
         merged.pop("train.steps", None)
     cfg, path = resolve_method(method, profile, steps, episodes, merged)
+    max_steps = MAX_STEPS
+    if max_steps_text is not None:
+        try:
+            max_steps = int(max_steps_text)
+        except ValueError:
+            max_steps = 0
+        if not 1 <= max_steps <= MAX_STEPS:
+            raise BenchError(
+                f"must be an integer in [1, {MAX_STEPS}], got {max_steps_text!r}", None, "--set eval.max_steps"
+            )
+    cfg["eval"] = {
+        "episodes": int(cfg.get("eval", {}).get("episodes", episodes)),
+        "stop_at_success": True,
+        "max_steps": max_steps,
+    }
     if cfg.get("policy") not in ("hpt", "modp"):
         raise BenchError(
             f"method {method!r} (policy {cfg.get('policy')!r}) cannot run on MetaWorld: use hpt, modp or a "
@@ -192,8 +208,6 @@ def run_metaworld(
     n_demos = {t: len(episodes_by_cell[(AGENT_ID, t)]) for t in names}
     if "data.val_episodes" not in (overrides or {}):
         cfg.setdefault("data", {})["val_episodes"] = max(1, math.ceil(VAL_FRACTION * min(n_demos.values())))
-    cfg["eval"] = {"episodes": int(cfg.get("eval", {}).get("episodes", episodes)), "stop_at_success": True}
-    cfg["eval"]["max_steps"] = MAX_STEPS
     cfg.update(
         suite="metaworld",
         mode=mode,
@@ -223,7 +237,7 @@ def run_metaworld(
     )
     console.print(f"[bold]{method}[/] MetaWorld {mode}, {len(names)} task(s), seed {seed}: {run_dir}")
     policy, normalizers, train_info = _train(cfg, method_file, episodes_by_cell, base, run_dir, dev, console, progress)
-    cells, eval_s = _evaluate(policy, normalizers, names, int(cfg["eval"]["episodes"]), run_dir, dev, console, progress)
+    cells, eval_s = _evaluate(policy, normalizers, names, cfg["eval"], run_dir, dev, console, progress)
     metrics = _metrics(cfg, cells, train_info, eval_s)
     tmp = run_dir / (METRICS + ".tmp")
     tmp.write_text(json.dumps(metrics, indent=1) + "\n")
@@ -321,15 +335,16 @@ def _train(cfg, method_file, episodes_by_cell, base, run_dir, dev, console, prog
     return policy, dataset.normalizers, info
 
 
-def _evaluate(policy, normalizers, tasks, episodes, run_dir, dev, console, progress):
+def _evaluate(policy, normalizers, tasks, ev, run_dir, dev, console, progress):
     """Evaluate every task, saving each finished task to eval_tasks.json (a rerun skips it)."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+    episodes, max_steps = int(ev["episodes"]), int(ev["max_steps"])
     partial = run_dir / EVAL_PARTIAL
     done: dict[str, Any] = {}
     if partial.exists():
         saved = json.loads(partial.read_text())
-        if saved.get("episodes") == episodes:
+        if saved.get("episodes") == episodes and saved.get("max_steps", MAX_STEPS) == max_steps:
             done = saved.get("cells", {})
     cells: dict[str, dict[str, Any]] = {}
     bar = Progress(
@@ -346,11 +361,12 @@ def _evaluate(policy, normalizers, tasks, episodes, run_dir, dev, console, progr
                 cells[t] = done[t]
                 continue
             t0 = time.perf_counter()
-            job = bar.add_task("eval", total=MAX_STEPS, name=t)
+            job = bar.add_task("eval", total=max_steps, name=t)
             summary = evaluate_task(
                 t,
                 TaskActor(policy, normalizers, t, dev),
                 episodes,
+                max_steps=max_steps,
                 on_step=lambda s, job=job: bar.update(job, completed=s + 1),
             )
             summary["wall_s"] = round(time.perf_counter() - t0, 3)
@@ -359,7 +375,7 @@ def _evaluate(policy, normalizers, tasks, episodes, run_dir, dev, console, progr
             console.print(f"{t}: {summary['successes_once']}/{episodes} ({summary['wall_s']:.0f} s)")
             cells[t] = done[t] = summary
             tmp = partial.with_name(partial.name + ".tmp")
-            tmp.write_text(json.dumps({"episodes": episodes, "cells": done}, indent=1))
+            tmp.write_text(json.dumps({"episodes": episodes, "max_steps": max_steps, "cells": done}, indent=1))
             os.replace(tmp, partial)
     eval_s = float(sum(c.get("wall_s", 0.0) for c in cells.values()))
     return cells, eval_s
