@@ -15,6 +15,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
+from .errors import BenchError
 from .runtime import REPO_ROOT, asset_dir, configure
 
 MANISKILL_VERSION = "3.0.1"
@@ -99,6 +100,8 @@ def check_agent_assets(grid_path: str | Path | None) -> list[Check]:
         from .grid.agents import register_grid_agents
 
         register_grid_agents(grid)
+    except BenchError as exc:
+        return [Check("agent assets", False, str(exc), f"fix the agent in {grid.source}")]
     except Exception as exc:  # noqa: BLE001
         return [Check("agent assets", False, f"cannot import ManiSkill agents: {exc}", SETUP)]
     out = []

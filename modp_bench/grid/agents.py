@@ -31,8 +31,8 @@ configure()
 #: Robot uids every grid env accepts. The env classes share this list; registration appends new variants.
 SUPPORTED_ROBOTS: list[str] = ["panda", "xarm6_robotiq", "fetch"]
 
-# uid -> (limits, source file) of variants registered by this module, to re-register only on change.
-_REGISTERED: dict[str, tuple[tuple[tuple[str, float, float], ...], str]] = {}
+# uid -> (limits, base uid) of variants registered by this module, to re-register only on change.
+_REGISTERED: dict[str, tuple[tuple[tuple[str, float, float], ...], str | None]] = {}
 
 
 class JointRangeVariant:
@@ -128,8 +128,13 @@ def register_grid_agents(grid: Grid) -> list[str]:
             raise BenchError(
                 "a variant needs its own robot_uid (different from base_uid)", grid.source, f"{where}.robot_uid"
             )
-        key = (tuple(sorted((k, *v) for k, v in spec.joint_limits.items())), grid.source)
-        if _REGISTERED.get(spec.robot_uid, (None,))[0] != key[0]:
+        if spec.base_uid not in REGISTERED_AGENTS:
+            raise BenchError(
+                f"base robot {spec.base_uid!r} is not a registered ManiSkill agent", grid.source, f"{where}.base_uid"
+            )
+        validate_joint_limits(spec, grid.source)
+        key = (tuple(sorted((k, *v) for k, v in spec.joint_limits.items())), spec.base_uid)
+        if _REGISTERED.get(spec.robot_uid) != key:
             override = spec.robot_uid in REGISTERED_AGENTS
             register_agent(override=override)(make_variant_class(spec, grid.source))
             _REGISTERED[spec.robot_uid] = key
@@ -139,6 +144,23 @@ def register_grid_agents(grid: Grid) -> list[str]:
     return uids
 
 
+def validate_joint_limits(spec: AgentSpec, source: str) -> None:
+    """Every narrowed joint exists in the base robot's URDF and the range lies inside the URDF range."""
+    stock = stock_joint_limits(str(spec.base_uid))
+    for name, (low, high) in spec.joint_limits.items():
+        field = f"agents.{spec.id}.joint_limits.{name}"
+        if name not in stock:
+            known = ", ".join(sorted(stock))
+            raise BenchError(f"{spec.base_uid} has no movable joint {name!r} (known: {known})", source, field)
+        s_low, s_high = stock[name]
+        if low < s_low - 1e-6 or high > s_high + 1e-6:
+            raise BenchError(
+                f"[{low}, {high}] is outside the URDF range [{s_low:.4f}, {s_high:.4f}] (variants only narrow)",
+                source,
+                field,
+            )
+
+
 def is_fetch(robot_uid: str) -> bool:
     """True for ``fetch`` and every registered robot class derived from ManiSkill's Fetch."""
     spec = REGISTERED_AGENTS.get(robot_uid)
@@ -146,7 +168,7 @@ def is_fetch(robot_uid: str) -> bool:
 
 
 def stock_joint_limits(robot_uid: str) -> dict[str, tuple[float, float]]:
-    """URDF limits of the arm joints of a Fetch-family robot, read from the URDF file (no simulator)."""
+    """URDF limits of every movable joint of a registered robot, read from its URDF file (no simulator)."""
     import xml.etree.ElementTree as ET
 
     cls = REGISTERED_AGENTS[robot_uid].agent_cls
