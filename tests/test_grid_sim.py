@@ -147,14 +147,14 @@ def test_fetch_variants_placed_like_upstream_fetch(make):
             for seed in range(3):
                 e.reset(seed=seed)
                 u = e.unwrapped
-                cubes.append((agent, float(u.obj.pose.p[0, 0])))
+                cubes.append((agent, float(u.obj.pose.p[0, 0]), u.fetch_workspace_dx))
                 if agent == "a2":
                     np.testing.assert_allclose(u.agent.robot.pose.p[0].numpy(), ref_p, atol=1e-5)
                     np.testing.assert_allclose(u.agent.robot.get_qpos()[0].numpy(), ref_q, atol=1e-4)
         finally:
             e.close()
-    dx = GRID.envs["e4"].kwargs["fetch_workspace_dx"]
-    for agent, x in cubes:
+    for agent, x, dx in cubes:
+        assert dx < -0.05  # Fetch's objects spawn closer by default
         lo = -0.1 + (dx if agent == "a2" else 0.0)
         assert lo - 1e-6 <= x <= lo + 0.2 + 1e-6, (agent, x)
 

@@ -72,13 +72,14 @@ envs:
     max_episode_steps: 100
     description: PushCube-v1 (ManiSkill3), every robot placed at the table
     # Fetch reaches only x ~ -0.1 at table height from x = -1.05 (its base touches the table edge there), so for
-    # Fetch-family robots the objects spawn closer (docs/grid.md). Other robots use the upstream spawn region.
-    kwargs: {fetch_workspace_dx: -0.15}
+    # Fetch-family robots the objects spawn closer: env default fetch_workspace_dx=-0.15 (docs/grid.md). Other
+    # robots use the upstream spawn region. (Defaults live in the env so that split files keep their grid hash.)
+    kwargs: {}
   e5:
     env_id: ModpPlaceSphere-v1
     domain: tabletop
     max_episode_steps: 100
     description: PlaceSphere-v1 (ManiSkill3), every robot placed at the table
-    # Less shift than PushCube: the sphere spawns nearer the robot, and fetch_a3's narrowed shoulder/elbow cannot
-    # fold in that close (docs/grid.md).
-    kwargs: {fetch_workspace_dx: -0.08}
+    # Env default fetch_workspace_dx=-0.08: less than PushCube, as the sphere spawns nearer the robot and
+    # fetch_a3's narrowed shoulder/elbow cannot fold in that close (docs/grid.md).
+    kwargs: {}

@@ -29,7 +29,8 @@ FETCH_TABLE_QPOS = np.array(
 
 class _GridTabletopMixin:
     """Shared kwargs: ``fetch_base_x`` (m, world x of Fetch's base) and ``fetch_workspace_dx`` (m, added to the
-    x of every spawned object and goal when the robot is Fetch-family; 0 = upstream spawn region)."""
+    x of every spawned object and goal when the robot is Fetch-family; 0 = upstream spawn region). The defaults
+    (PushCube -0.15, PlaceSphere -0.08) were chosen with the grid's experts: docs/grid.md."""
 
     SUPPORTED_ROBOTS = SUPPORTED_ROBOTS
 
@@ -70,7 +71,7 @@ class ModpPushCubeEnv(_GridTabletopMixin, PushCubeEnv):
     Success (upstream): cube xy within 0.1 m of the goal and the cube on the table.
     """
 
-    def __init__(self, *args, fetch_base_x: float = -1.05, fetch_workspace_dx: float = 0.0, **kwargs) -> None:
+    def __init__(self, *args, fetch_base_x: float = -1.05, fetch_workspace_dx: float = -0.15, **kwargs) -> None:
         self._grid_init(fetch_base_x, fetch_workspace_dx)
         super().__init__(*args, **kwargs)
 
@@ -86,7 +87,7 @@ class ModpPlaceSphereEnv(_GridTabletopMixin, PlaceSphereEnv):
     Success (upstream): sphere on the bin, static, not grasped.
     """
 
-    def __init__(self, *args, fetch_base_x: float = -1.05, fetch_workspace_dx: float = 0.0, **kwargs) -> None:
+    def __init__(self, *args, fetch_base_x: float = -1.05, fetch_workspace_dx: float = -0.08, **kwargs) -> None:
         self._grid_init(fetch_base_x, fetch_workspace_dx)
         super().__init__(*args, **kwargs)
 
