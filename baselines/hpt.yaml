@@ -32,6 +32,7 @@ data:
 eval:
   episodes: 30
   stop_at_success: false  # run to the time limit so success_at_end is meaningful
+  parallel_envs: 10       # envs of a cell stepped in lockstep: one policy forward for all (CPU time)
   cells: all              # or a subset of the split's test cells, e.g. a4:e5
 
 profiles:

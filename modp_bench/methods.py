@@ -79,6 +79,11 @@ def parse_value(text: str, current: Any, file: Path, key: str) -> Any:
         value = yaml.safe_load(text)
     except yaml.YAMLError:
         value = text
+    if isinstance(value, str) and isinstance(current, (int, float)) and not isinstance(current, bool):
+        try:  # YAML 1.1 reads "1e-4" as a string
+            value = float(text)
+        except ValueError:
+            pass
     if current is None or isinstance(current, str):
         return text if isinstance(current, str) else value
     if isinstance(current, bool):

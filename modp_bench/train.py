@@ -6,8 +6,8 @@ gradient-norm clipping, balanced multi-cell batches (:class:`~modp_bench.data.da
 Policy contract (docs/architecture.md, "Policies"): ``compute_loss(batches) -> (loss, logs)``; optional hooks
 ``prepare(dataset)`` (fresh runs only, before the optimiser is built; it must not change the set of trainable
 parameters, and whatever it computes must live in the state dict, which a resumed run restores) and
-``after_step(step)`` (after every optimiser step). ``prepare`` gets a :class:`BoundSampler`: the dataset with
-``sample()`` bound to the run's batch size, data generator and device.
+``after_step(step)`` (after every optimiser step). ``prepare`` gets the :class:`ChunkDataset` itself; randomness
+it needs should come from the global torch RNG (seeded by the run, checkpointed) so runs stay reproducible.
 
 Resumption: ``checkpoint.pt`` holds the model, optimiser, scheduler, every RNG state (torch, the data
 generator, numpy, python) and the step. It is written every ``ckpt_every`` steps and at the end, atomically,
@@ -211,21 +211,6 @@ class TrainLog:
             f.flush()
 
 
-class BoundSampler:
-    """``dataset`` with ``sample()`` taking no arguments (the run's batch size, generator, device) for hooks."""
-
-    def __init__(
-        self, dataset: ChunkDataset, batch_size: int, generator: torch.Generator, device: torch.device
-    ) -> None:
-        self.dataset, self.batch_size, self.generator, self.device = dataset, batch_size, generator, device
-
-    def sample(self) -> list[dict]:
-        return to_device(self.dataset.sample(self.batch_size, self.generator), self.device)
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.dataset, name)
-
-
 # -- the loop -------------------------------------------------------------------------------------------------
 @torch.no_grad()
 def validation_loss(policy: torch.nn.Module, batches: list[dict]) -> float | None:
@@ -269,7 +254,7 @@ def train(
     generator = torch.Generator().manual_seed(cfg.seed)
     policy.to(device)
     if hasattr(policy, "prepare") and not ckpt_path.exists():
-        prep = policy.prepare(BoundSampler(dataset, cfg.batch_size, generator, device))
+        prep = policy.prepare(dataset)
         if prep and console is not None and progress:
             console.print("prepare: " + ", ".join(f"{k} {v:.4g}" for k, v in prep.items()))
     optimizer = build_optimizer(policy, cfg)

@@ -1,0 +1,295 @@
+"""The evaluation harness every method is judged by (the scripted experts included).
+
+For each held-out cell: ``episodes`` episodes (the paper reports k/30) with seeds
+:func:`modp_bench.seeds.eval_seeds` -- episode i of every cell uses seed 1_000_000 + i for every method, never a
+demonstration seed. The env is the cell's env from :func:`~modp_bench.grid.make.make_cell_env`: the same control
+mode, episode limit and ``info["success"]`` test as the experts and the demonstrations.
+
+Per episode we record ``success_once`` (success at any step; primary, as HPT/MoDP) and ``success_at_end``
+(success at the last step). By default an episode runs until the env's time limit truncates it (or it
+terminates without success), so ``success_at_end`` means "still successful at the end"; with
+``stop_at_success`` it stops at the first success like the expert runner, and then both figures coincide.
+
+A policy executes the first action of each predicted chunk every step (HPT), de-normalised with the agent's
+action normaliser fitted on the training cells.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from .data.normalize import Normalizers
+from .grid.config import Grid, cell_key
+from .seeds import eval_seeds
+
+Cell = tuple[str, str]
+EVAL_PARTIAL = "eval_cells.json"
+
+
+class Actor(Protocol):
+    """What the harness drives: the scripted expert and a policy wrapper share this interface."""
+
+    def reset(self, env: Any, seed: int) -> None: ...
+
+    def act(self, env: Any, obs: Any) -> np.ndarray: ...
+
+
+def _flag(x: Any) -> bool:
+    if hasattr(x, "detach"):
+        x = x.detach().cpu().numpy()
+    return bool(np.asarray(x).reshape(-1)[0])
+
+
+class PolicyActor:
+    """Runs a policy (docs/architecture.md, "Policies") in one cell: split and normalise the observation, take
+    the first action of the predicted chunk, de-normalise it, clip it to the action space."""
+
+    def __init__(
+        self,
+        policy: torch.nn.Module,
+        normalizers: Normalizers,
+        agent: str,
+        env: str,
+        device: str | torch.device = "cpu",
+    ) -> None:
+        from .grid.make import split_obs
+
+        normalizers.check(agent, env)
+        self.split_obs = split_obs
+        self.policy, self.agent, self.env = policy.eval(), agent, env
+        self.device = torch.device(device)
+        self.na = normalizers.agent_obs[agent]
+        self.ne = normalizers.env_obs[env]
+        self.nact = normalizers.actions[agent]
+
+    def reset(self, env: Any, seed: int) -> None:
+        space = env.action_space
+        self.low = np.asarray(space.low, np.float32).reshape(-1)
+        self.high = np.asarray(space.high, np.float32).reshape(-1)
+
+    def act(self, env: Any, obs: Any) -> np.ndarray:
+        return self.act_batch([obs])[0]
+
+    @torch.inference_mode()
+    def act_batch(self, observations: list[Any]) -> list[np.ndarray]:
+        """One policy call for several envs of this cell (the harness steps them in lockstep)."""
+        parts = [self.split_obs(o) for o in observations]
+        a = self.na.normalize(torch.from_numpy(np.stack([p[0] for p in parts])).to(self.device))
+        e = self.ne.normalize(torch.from_numpy(np.stack([p[1] for p in parts])).to(self.device))
+        chunk = self.policy(a, e, self.agent, self.env)  # [B, H, A] normalised
+        actions = self.nact.denormalize(chunk[:, 0].float().cpu()).numpy()
+        return list(np.clip(actions, self.low, self.high).astype(np.float32))
+
+
+def run_eval_episode(
+    env: Any, actor: Actor, seed: int, max_steps: int, stop_at_success: bool = False
+) -> dict[str, Any]:
+    """One episode; ``{"seed", "success_once", "success_at_end", "steps"}``."""
+    obs, info = env.reset(seed=seed)
+    actor.reset(env, seed)
+    once = success = False
+    steps = 0
+    while steps < max_steps:
+        obs, _, terminated, truncated, info = env.step(actor.act(env, obs))
+        steps += 1
+        success = _flag(info["success"])
+        once = once or success
+        if (once and stop_at_success) or _flag(truncated) or (_flag(terminated) and not success):
+            break
+    return {"seed": seed, "success_once": once, "success_at_end": success, "steps": steps}
+
+
+class _Slot:
+    """One env of a lockstep group and the episode it is running."""
+
+    def __init__(self, env: Any) -> None:
+        self.env = env
+        self.seed: int | None = None
+        self.obs: Any = None
+        self.steps = 0
+        self.once = self.success = False
+
+
+def run_lockstep(
+    envs: list[Any], actor: Any, seeds: list[int], max_steps: int, stop_at_success: bool = False
+) -> list[dict[str, Any]]:
+    """The episodes of ``seeds`` on ``len(envs)`` envs of one cell stepped together, so the policy runs once per
+    step for all of them (``actor.act_batch``). Each episode is exactly :func:`run_eval_episode`'s; the order
+    of results follows ``seeds``."""
+    queue = list(seeds)
+    results: dict[int, dict[str, Any]] = {}
+    slots = [_Slot(e) for e in envs]
+
+    def start(slot: _Slot) -> None:
+        slot.seed = queue.pop(0) if queue else None
+        if slot.seed is not None:
+            slot.obs, _ = slot.env.reset(seed=slot.seed)
+            actor.reset(slot.env, slot.seed)
+            slot.steps, slot.once, slot.success = 0, False, False
+
+    for slot in slots:
+        start(slot)
+    while any(s.seed is not None for s in slots):
+        active = [s for s in slots if s.seed is not None]
+        actions = actor.act_batch([s.obs for s in active])
+        for slot, action in zip(active, actions, strict=True):
+            slot.obs, _, terminated, truncated, info = slot.env.step(action)
+            slot.steps += 1
+            slot.success = _flag(info["success"])
+            slot.once = slot.once or slot.success
+            end = (slot.once and stop_at_success) or _flag(truncated) or (_flag(terminated) and not slot.success)
+            if end or slot.steps >= max_steps:
+                results[slot.seed] = {
+                    "seed": slot.seed,
+                    "success_once": slot.once,
+                    "success_at_end": slot.success,
+                    "steps": slot.steps,
+                }
+                start(slot)
+    return [results[s] for s in seeds]
+
+
+def cell_summary(episodes: list[dict[str, Any]]) -> dict[str, Any]:
+    """The per-cell entry of metrics.json (docs/architecture.md, "Run folders")."""
+    n = len(episodes)
+    once = sum(bool(e["success_once"]) for e in episodes)
+    end = sum(bool(e["success_at_end"]) for e in episodes)
+    return {
+        "episodes": n,
+        "successes_once": once,
+        "successes_at_end": end,
+        "success_once": once / n if n else 0.0,
+        "success_at_end": end / n if n else 0.0,
+        "mean_steps": float(np.mean([e["steps"] for e in episodes])) if n else 0.0,
+    }
+
+
+def evaluate(
+    grid: Grid,
+    cells: Sequence[Cell],
+    make_actor: Callable[[str, str], Actor],
+    episodes: int,
+    *,
+    stop_at_success: bool = False,
+    parallel_envs: int = 1,
+    run_dir: str | Path | None = None,
+    progress: bool = True,
+    console: Console | None = None,
+) -> tuple[dict[str, dict[str, Any]], float]:
+    """Evaluate every cell; returns ``({"a4:e5": summary, ...}, eval_seconds)``.
+
+    ``parallel_envs`` > 1 steps that many envs of a cell in lockstep for an actor with ``act_batch`` (a policy:
+    one forward for all of them); the scripted experts run one env. With ``run_dir``, each finished cell is
+    saved to ``eval_cells.json`` and a rerun skips it (resumable; episodes are deterministic given the seed and
+    ``parallel_envs``, so the result is the same).
+    """
+    from .grid.make import make_cell_env
+
+    partial_path = Path(run_dir) / EVAL_PARTIAL if run_dir is not None else None
+    done: dict[str, Any] = {}
+    if partial_path is not None and partial_path.exists():
+        saved = json.loads(partial_path.read_text())
+        same = (saved.get("episodes"), saved.get("stop_at_success"), saved.get("parallel_envs"))
+        if same == (episodes, stop_at_success, parallel_envs):
+            done = saved.get("cells", {})
+    seeds = list(eval_seeds(episodes))
+    results: dict[str, dict[str, Any]] = {}
+    eval_s = float(sum(v.get("wall_s", 0.0) for v in done.values()))
+    bar = Progress(
+        TextColumn("[bold]eval {task.fields[cell]}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[info]}"),
+        TimeElapsedColumn(),
+        console=console,
+        disable=not progress,
+    )
+    with bar:
+        for agent, env_id in cells:
+            key = cell_key(agent, env_id)
+            if key in done:
+                results[key] = done[key]
+                continue
+            t0 = time.perf_counter()
+            task = bar.add_task("eval", total=episodes, cell=key, info="")
+            actor = make_actor(agent, env_id)
+            max_steps = grid.envs[env_id].max_episode_steps
+            eps: list[dict[str, Any]] = []
+            lockstep = hasattr(actor, "act_batch") and parallel_envs > 1
+            envs = [make_cell_env(grid, agent, env_id) for _ in range(parallel_envs if lockstep else 1)]
+            try:
+                if lockstep:
+                    # in groups of len(envs) seeds, so the bar moves and the schedule depends only on the seeds
+                    for i in range(0, len(seeds), len(envs)):
+                        eps += run_lockstep(envs, actor, seeds[i : i + len(envs)], max_steps, stop_at_success)
+                        ok = sum(e["success_once"] for e in eps)
+                        bar.update(task, completed=len(eps), info=f"success {ok}/{len(eps)}")
+                else:
+                    for seed in seeds:
+                        eps.append(run_eval_episode(envs[0], actor, seed, max_steps, stop_at_success))
+                        ok = sum(e["success_once"] for e in eps)
+                        bar.update(task, advance=1, info=f"success {ok}/{len(eps)}")
+            finally:
+                for env in envs:
+                    env.close()
+            summary = cell_summary(eps)
+            summary["wall_s"] = round(time.perf_counter() - t0, 3)
+            summary["env_steps"] = int(sum(e["steps"] for e in eps))
+            results[key] = summary
+            eval_s += summary["wall_s"]
+            if partial_path is not None:
+                done[key] = summary
+                tmp = partial_path.with_name(partial_path.name + ".tmp")
+                tmp.write_text(
+                    json.dumps(
+                        {
+                            "episodes": episodes,
+                            "stop_at_success": stop_at_success,
+                            "parallel_envs": parallel_envs,
+                            "cells": done,
+                        },
+                        indent=1,
+                    )
+                )
+                os.replace(tmp, partial_path)
+    return results, eval_s
+
+
+def averages(cells: dict[str, dict[str, Any]]) -> tuple[float, float]:
+    """Mean over cells of success_once and success_at_end (each cell weighs the same, as Table 2's Avg.)."""
+    if not cells:
+        return 0.0, 0.0
+    return (
+        float(np.mean([c["success_once"] for c in cells.values()])),
+        float(np.mean([c["success_at_end"] for c in cells.values()])),
+    )
+
+
+def results_table(title: str, cells: dict[str, dict[str, Any]]) -> Table:
+    """The per-cell rich table printed by ``modp-bench run``."""
+    table = Table(title=title)
+    for col in ("cell", "episodes", "success_once", "success_at_end", "mean steps"):
+        table.add_column(col, justify="left" if col == "cell" else "right")
+    for key, c in cells.items():
+        table.add_row(
+            key,
+            str(c["episodes"]),
+            f"{c['success_once']:.2f} ({c['successes_once']}/{c['episodes']})",
+            f"{c['success_at_end']:.2f} ({c['successes_at_end']}/{c['episodes']})",
+            f"{c.get('mean_steps', 0.0):.0f}",
+        )
+    once, end = averages(cells)
+    table.add_section()
+    table.add_row("average", "", f"{once:.2f}", f"{end:.2f}", "")
+    return table
