@@ -240,8 +240,9 @@ def write_markdown(table: dict, path: Path, footer: str) -> None:
             )
     lines += [
         "",
-        "Figures: `table1_success.png` (ours vs paper per task), `loss_curves.png` (train/validation loss per logged "
-        "step, like the paper's Fig. 3).",
+        "Figures: `table1_success.png` (ours vs paper per task); `loss_curves.png` (like the paper's Fig. 3: each "
+        "method's training objective on training batches and on the held-out validation episodes per logged step; "
+        "MoDP's curve continues after the steps of its HPT π_base).",
     ]
     path.write_text("\n".join(lines) + "\n" + footer)
 
@@ -318,9 +319,30 @@ def load_loss_curves(run_dir: Path):
     return df
 
 
+def _step_offset(run: dict, runs: list[dict]) -> int:
+    """Steps a run's policy was trained before its own log starts: MoDP continues from its HPT π_base, so its
+    curve is drawn after the base run's steps (the x axis counts every optimiser step the weights have seen)."""
+    cfg_path = Path(run["_dir"]) / "config.yaml"
+    try:
+        import yaml
+
+        cfg = yaml.safe_load(cfg_path.read_text()) or {}
+    except (OSError, ValueError):
+        return 0
+    if cfg.get("policy") != "modp":
+        return 0
+    base = str(cfg.get("base_method", "hpt"))
+    for r in runs:
+        if r["method"] == base and r["mode"] == run["mode"] and r["seed"] == run["seed"]:
+            return int(r.get("train_steps") or 0)
+    return 0
+
+
 def plot_loss_curves(runs: list[dict], path: Path) -> bool:
-    """Train (dashed) and validation (solid) loss per logged step for each method × mode, one panel per mode,
-    with an inset on the second half of training (as Fig. 3). Returns False when no run has a log."""
+    """Training (dashed) and validation (solid) loss per logged step for each method, one panel per mode, with
+    an inset on the later half of training (as Fig. 3). The loss is each method's training objective (HPT:
+    smooth-L1 on action chunks; MoDP: its imitation loss + λ·L_AEPD), on training batches and on the held-out
+    episodes. Returns False when no run has a log."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -330,35 +352,39 @@ def plot_loss_curves(runs: list[dict], path: Path) -> bool:
     for r in sorted(runs, key=lambda r: (r["mode"], r["method"], r["seed"])):
         df = load_loss_curves(Path(r["_dir"]))
         if df is not None and len(df):
+            df = df.copy()
+            df["step"] = df["step"] + _step_offset(r, runs)
             curves.append((r, df))
     if not curves:
         return False
     modes = [m for m in MODES if any(r["mode"] == m for r, _ in curves)] + sorted(
         {r["mode"] for r, _ in curves} - set(MODES)
     )
-    fig, axes = plt.subplots(1, len(modes), figsize=(6.5 * len(modes), 4.2), squeeze=False)
+    fig, axes = plt.subplots(1, len(modes), figsize=(7.0 * len(modes), 4.4), squeeze=False)
     for ax, mode in zip(axes[0], modes, strict=True):
-        inset = ax.inset_axes([0.45, 0.42, 0.5, 0.45])
-        for r, df in curves:
-            if r["mode"] != mode:
-                continue
+        inset = ax.inset_axes([0.5, 0.45, 0.46, 0.42])
+        here = [(r, df) for r, df in curves if r["mode"] == mode]
+        last = max(float(df["step"].max()) for _, df in here)
+        first = min(float(df["step"].min()) for _, df in here)
+        cut = first + (last - first) / 2
+        for r, df in here:
             color = METHOD_COLOR.get(r["method"])
             name = f"{METHOD_LABEL.get(r['method'], r['method'])} s{r['seed']}"
-            late = df[df["step"] >= df["step"].max() / 2]
-            ax.plot(df["step"], df["loss"], ls="--", color=color, alpha=0.8, label=f"{name} train")
-            inset.plot(late["step"], late["loss"], ls="--", color=color, alpha=0.8)
+            late = df[df["step"] >= cut]
+            ax.plot(df["step"], df["loss"], ls="--", color=color, alpha=0.7, label=f"{name} train")
+            inset.plot(late["step"], late["loss"], ls="--", color=color, alpha=0.7)
             if "val_loss" in df.columns and df["val_loss"].notna().any():
                 v = df.dropna(subset=["val_loss"])
-                lv = v[v["step"] >= df["step"].max() / 2]
-                ax.plot(v["step"], v["val_loss"], ls="-", color=color, label=f"{name} val")
-                inset.plot(lv["step"], lv["val_loss"], ls="-", color=color)
-        ax.set_title(f"MetaWorld, {mode}")
-        ax.set_xlabel("training step")
-        ax.set_ylabel("action loss")
+                lv = v[v["step"] >= cut]
+                ax.plot(v["step"], v["val_loss"], ls="-", marker=".", color=color, label=f"{name} val")
+                inset.plot(lv["step"], lv["val_loss"], ls="-", marker=".", color=color)
+        ax.set_title(f"MetaWorld MT21, {mode}: training (dashed) and validation (solid) loss")
+        ax.set_xlabel("optimiser step (MoDP continues from its HPT π_base)")
+        ax.set_ylabel("training objective")
         ax.set_yscale("log")
         inset.set_yscale("log")
         inset.tick_params(labelsize=7)
-        inset.set_title("second half", fontsize=8)
+        inset.set_title("later half", fontsize=8)
         ax.legend(fontsize=7, loc="lower left")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
