@@ -194,3 +194,55 @@ def test_tiny_end_to_end_run_resume_and_expert(tiny, tmp_path: Path) -> None:
     assert e.returncode == 0, e.stderr[-3000:]
     me = json.loads((tiny["out"] / "canonical" / "cross-domain" / "expert" / "seed0" / "metrics.json").read_text())
     assert me["train_steps"] == 0 and me["cells"]["a5:e5"]["successes_once"] == 2
+
+
+# -- --init (no simulator) ----------------------------------------------------------------------------------------
+def _hpt_format_trunk(trunk, prefix: str = "trunk.") -> dict:
+    """Our trunk's weights under liruiw/HPT's ``trunk.pth`` names (SimpleTransformer with add_bias_kv)."""
+    import torch
+
+    out = {}
+    for k, v in trunk.state_dict().items():
+        if k.startswith("ln_f."):
+            continue  # HPT has no final norm
+        k = k.replace("ln1.", "norm_1.").replace("ln2.", "norm_2.").replace("fc1.", "mlp.fc1.")
+        out[prefix + k.replace("fc2.", "mlp.fc2.")] = v.clone()
+    for i in range(len(trunk.blocks)):
+        out[f"{prefix}blocks.{i}.attn.bias_k"] = torch.zeros(1, 1, trunk.d_model)
+        out[f"{prefix}blocks.{i}.attn.bias_v"] = torch.zeros(1, 1, trunk.d_model)
+    return out
+
+
+def test_init_loads_an_official_format_trunk_and_rejects_a_mismatch(tmp_path: Path) -> None:
+    import torch
+    from rich.console import Console
+
+    from modp_bench.models.hpt import HPTPolicy, ModelConfig
+    from modp_bench.run import load_pretrained_trunk
+
+    dims = ({"a4": 31}, {"e4": 10}, {"a4": 7})
+    torch.manual_seed(1)
+    donor = HPTPolicy(ModelConfig(n_blocks=2), *dims)
+    path = tmp_path / "trunk.pth"
+    torch.save(_hpt_format_trunk(donor.trunk), path)
+    torch.manual_seed(2)
+    target = HPTPolicy(ModelConfig(n_blocks=2), *dims)
+    ln_f = target.trunk.ln_f.weight.clone()
+    load_pretrained_trunk(target, path, Console(quiet=True))
+    for k, v in donor.trunk.state_dict().items():
+        if not k.startswith("ln_f."):
+            assert torch.equal(target.trunk.state_dict()[k], v), k
+    assert torch.equal(target.trunk.ln_f.weight, ln_f)
+    # a full policy state dict ("trunk.trunk.") and our own checkpoint format load the same way
+    torch.save({"state_dict": _hpt_format_trunk(donor.trunk, "trunk.trunk.")}, tmp_path / "full.pth")
+    load_pretrained_trunk(HPTPolicy(ModelConfig(n_blocks=2), *dims), tmp_path / "full.pth", Console(quiet=True))
+    # a 4-block model cannot take a 2-block trunk; d=64 cannot take d=128
+    with pytest.raises(BenchError, match="fewer blocks"):
+        load_pretrained_trunk(HPTPolicy(ModelConfig(n_blocks=4), *dims), path, Console(quiet=True))
+    with pytest.raises(BenchError, match="shape"):
+        load_pretrained_trunk(HPTPolicy(ModelConfig(n_blocks=2, d_model=64), *dims), path, Console(quiet=True))
+    # pickled code is refused (weights_only=True)
+    bad = tmp_path / "evil.pth"
+    torch.save({"x": Path("/")}, bad)
+    with pytest.raises(BenchError, match="weights-only"):
+        load_pretrained_trunk(target, bad, Console(quiet=True))

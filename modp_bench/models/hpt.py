@@ -107,7 +107,7 @@ class HPTPolicy(nn.Module):
 
     def forward_cells(self, batches: list[dict]) -> list[torch.Tensor]:
         """``forward`` of every CellBatch, computed with one stem call per agent / env, one trunk call and one
-        head call per agent (same result as a call per cell, ~2x faster on a CPU with ~20 small cells)."""
+        head call per agent (the same result as a call per cell, in fewer and larger calls)."""
         sizes = [int(b["agent_obs"].shape[0]) for b in batches]
         by_agent: dict[str, list[int]] = {}
         by_env: dict[str, list[int]] = {}
