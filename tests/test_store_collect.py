@@ -1,0 +1,222 @@
+"""Trajectory store and ``modp-bench collect``: a collected cell loads as Episodes that match the live env's
+split_obs, ManiSkill's replay tool replays it, an interrupted collection resumes to the same files, and
+missing / truncated / foreign files give one-line errors naming file and field without being overwritten."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from modp_bench.errors import BenchError
+from modp_bench.grid.config import load_grid
+
+GRID = load_grid()
+CELL = ("a5", "e4")  # Panda PushCube: the shortest episodes
+N, CHUNK = 3, 2  # two chunks: the resume test can stop between them
+
+
+def _collect(out: Path, **kw):
+    from modp_bench.data.collect import collect_cmd
+
+    return collect_cmd(cells="a5:e4", episodes=N, out=out, chunk_size=CHUNK, **kw)
+
+
+@pytest.fixture(scope="module")
+def collected(tmp_path_factory) -> Path:
+    """One uninterrupted collection of CELL (the reference for the other tests; copy before editing)."""
+    from modp_bench.experts.core import quiet_maniskill
+
+    quiet_maniskill()
+    out = tmp_path_factory.mktemp("demos")
+    res = _collect(out)
+    assert res[0].status == "collected" and res[0].episodes == N
+    return out
+
+
+def _copy(src: Path, dst: Path) -> Path:
+    shutil.copytree(src, dst)
+    return dst
+
+
+def _h5_digest(path: Path) -> dict[str, bytes]:
+    """Every dataset's bytes by path (trajectory data only: this is what must not depend on a resume)."""
+    import h5py
+
+    out: dict[str, bytes] = {}
+    with h5py.File(path, "r") as f:
+        f.visititems(
+            lambda name, obj: out.__setitem__(name, obj[()].tobytes()) if isinstance(obj, h5py.Dataset) else None
+        )
+    return out
+
+
+@pytest.mark.sim
+def test_collect_writes_episodes_that_match_the_live_env(collected):
+    from modp_bench.data.store import load_cell_episodes
+    from modp_bench.grid.make import cell_dims, make_cell_env, split_obs
+
+    eps = load_cell_episodes(collected, *CELL)
+    meta = json.loads((collected / "a5_e4.json").read_text())
+    assert len(eps) == N and all(e.success for e in eps)
+    assert [e.seed for e in eps] == [ep["episode_seed"] for ep in meta["episodes"]]
+    assert sorted(e.seed for e in eps) == [e.seed for e in eps] and eps[0].seed >= 0  # demo seed range
+    assert meta["modp"]["seeds_tried"] == N + meta["modp"]["discarded"]
+    dims = cell_dims(GRID, *CELL)
+    for e in eps:
+        t = e.actions.shape[0]
+        assert e.agent_obs.shape == (t, dims["agent_obs"]) and e.env_obs.shape == (t, dims["env_obs"])
+        assert e.actions.shape == (t, dims["action"]) and e.actions.dtype == np.float32
+    env = make_cell_env(GRID, *CELL)
+    try:
+        obs, _ = env.reset(seed=eps[0].seed)
+        a_vec, e_vec = split_obs(obs)
+        np.testing.assert_array_equal(eps[0].agent_obs[0], a_vec)
+        np.testing.assert_array_equal(eps[0].env_obs[0], e_vec)
+        # the first episode of a file ran first in a fresh env: replaying its actions reproduces its states exactly
+        import h5py
+
+        with h5py.File(collected / "a5_e4.h5", "r") as f:
+            qpos = f["traj_0/obs/agent/qpos"][()]
+        for t, a in enumerate(eps[0].actions):
+            obs, *_ = env.step(a)
+            np.testing.assert_array_equal(obs["agent"]["qpos"][0].numpy(), qpos[t + 1])
+    finally:
+        env.close()
+
+
+@pytest.mark.sim
+def test_maniskill_replay_tool_replays_the_file(collected, tmp_path, capsys):
+    from modp_bench.replay import main
+
+    d = _copy(collected, tmp_path / "demos")
+    main(["--traj-path", str(d / "a5_e4.h5")])
+    assert f"{N}/{N}=100.00% demos saved" in capsys.readouterr().out
+    main(["--traj-path", str(d / "a5_e4.h5"), "--use-env-states", "--save-traj"])
+    assert f"{N}/{N}=100.00% demos saved" in capsys.readouterr().out
+    assert (d / "a5_e4.state_dict.pd_ee_delta_pose.physx_cpu.h5").exists()  # ManiSkill's name, ours untouched
+
+
+@pytest.mark.sim
+def test_interrupted_collect_resumes_to_the_same_files(collected, tmp_path):
+    from modp_bench.data.collect import collect_cell
+    from modp_bench.data.store import load_cell_episodes
+
+    out = tmp_path / "demos"
+    with pytest.raises(KeyboardInterrupt):
+        collect_cell(None, *CELL, N, str(out), CHUNK, stop_after_chunks=1)
+    partial = out / "a5_e4.partial"
+    assert (partial / "progress.json").exists() and (partial / "chunk_0000.h5").exists()
+    assert not (out / "a5_e4.h5").exists() and not (out / "a5_e4.json").exists()  # nothing looks complete
+    with pytest.raises(BenchError) as err:
+        load_cell_episodes(out, *CELL)
+    assert "modp-bench collect --cells a5:e4" in str(err.value)
+    # a kill in the middle of the next chunk leaves its temporary files behind
+    (partial / "chunk_0001.tmp.h5").write_bytes(b"\x89HDF\r\n garbage")
+    (partial / "chunk_0001.tmp.json").write_text("{")
+    res = _collect(out)
+    assert res[0].status == "collected" and not partial.exists()
+    assert _h5_digest(out / "a5_e4.h5") == _h5_digest(collected / "a5_e4.h5")
+    ref = json.loads((collected / "a5_e4.json").read_text())
+    got = json.loads((out / "a5_e4.json").read_text())
+    assert got["episodes"] == ref["episodes"] and got["env_info"] == ref["env_info"]
+    assert {k: got["modp"][k] for k in ("seeds_tried", "discarded_seeds", "cell_hash")} == {
+        k: ref["modp"][k] for k in ("seeds_tried", "discarded_seeds", "cell_hash")
+    }
+    # a complete cell is skipped, and its files are left as they are
+    before = (out / "a5_e4.h5").stat().st_mtime_ns
+    assert _collect(out)[0].status == "skipped"
+    assert (out / "a5_e4.h5").stat().st_mtime_ns == before
+
+
+def test_missing_cell_names_the_collect_command(tmp_path):
+    from modp_bench.data.store import load_cell_episodes
+
+    with pytest.raises(BenchError) as err:
+        load_cell_episodes(tmp_path, "a2", "e3")
+    assert f"modp-bench collect --cells a2:e3 --out {tmp_path}" in str(err.value)
+    assert err.value.file is not None and err.value.file.endswith("a2_e3.json")
+
+
+def _edit_json(d: Path, edit) -> None:
+    p = d / "a5_e4.json"
+    meta = json.loads(p.read_text())
+    edit(meta)
+    p.write_text(json.dumps(meta))
+
+
+FOREIGN = {
+    "env_info.env_id": lambda m: m["env_info"].__setitem__("env_id", "PushCube-v1"),
+    "env_info.env_kwargs.control_mode": lambda m: m["env_info"]["env_kwargs"].__setitem__(
+        "control_mode", "pd_joint_delta_pos"
+    ),
+    "episodes[1].control_mode": lambda m: m["episodes"][1].__setitem__("control_mode", "pd_joint_pos"),
+    "modp": lambda m: m.pop("modp"),
+    "modp.complete": lambda m: m["modp"].__setitem__("complete", False),
+    "modp.cell_hash": lambda m: m["modp"].__setitem__("cell_hash", "0123456789ab"),
+    "modp.cell": lambda m: m["modp"].__setitem__("cell", "a4:e4"),
+}
+
+
+@pytest.mark.sim
+@pytest.mark.parametrize("field", list(FOREIGN))
+def test_foreign_json_is_refused_and_never_overwritten(collected, tmp_path, field):
+    from modp_bench.data.store import load_cell_episodes
+
+    d = _copy(collected, tmp_path / "demos")
+    _edit_json(d, FOREIGN[field])
+    before = {p.name: p.read_bytes() for p in d.iterdir()}
+    with pytest.raises(BenchError) as err:
+        load_cell_episodes(d, *CELL)
+    assert err.value.field == field and err.value.file == str(d / "a5_e4.json")
+    with pytest.raises(BenchError) as err:
+        _collect(d)
+    assert err.value.field == field
+    assert {p.name: p.read_bytes() for p in d.iterdir()} == before
+
+
+@pytest.mark.sim
+def test_truncated_or_inconsistent_hdf5_is_refused(collected, tmp_path):
+    import h5py
+
+    from modp_bench.cli import app
+    from modp_bench.data.store import load_cell_episodes
+
+    d = _copy(collected, tmp_path / "trunc")
+    h5 = d / "a5_e4.h5"
+    h5.write_bytes(h5.read_bytes()[: h5.stat().st_size // 2])
+    with pytest.raises(BenchError) as err:
+        load_cell_episodes(d, *CELL)
+    assert err.value.file == str(h5) and "truncated" in err.value.message
+    before = h5.read_bytes()
+    from typer.testing import CliRunner
+
+    r = CliRunner().invoke(app, ["collect", "--cells", "a5:e4", "--episodes", str(N), "--out", str(d)])
+    assert r.exit_code == 2 and "a5_e4.h5" in r.output
+    assert h5.read_bytes() == before
+
+    d = _copy(collected, tmp_path / "missing_traj")
+    with h5py.File(d / "a5_e4.h5", "a") as f:
+        del f[f"traj_{N - 1}"]
+    with pytest.raises(BenchError) as err:
+        load_cell_episodes(d, *CELL)
+    assert err.value.file == str(d / "a5_e4.h5") and err.value.field == "traj_*"
+
+    d = _copy(collected, tmp_path / "orphan")
+    (d / "a5_e4.json").unlink()  # an HDF5 without its JSON is not ours to overwrite
+    with pytest.raises(BenchError) as err:
+        _collect(d)
+    assert err.value.file == str(d / "a5_e4.h5")
+
+
+@pytest.mark.sim
+def test_collect_refuses_a_different_episode_count(collected, tmp_path):
+    from modp_bench.data.collect import collect_cmd
+
+    d = _copy(collected, tmp_path / "demos")
+    with pytest.raises(BenchError) as err:
+        collect_cmd(cells="a5:e4", episodes=N + 1, out=d, chunk_size=CHUNK)
+    assert err.value.field == "modp.episodes" and f"--episodes {N}" in err.value.message
