@@ -17,8 +17,9 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import torch
+import torch.nn.functional as F
 
-from .trunk import FFNWeights, Trunk
+from .trunk import Block, FFNWeights, Trunk
 
 
 def pair_weights(w_agent: torch.Tensor, w_env: torch.Tensor) -> torch.Tensor:
@@ -66,6 +67,12 @@ def trunk_exact(
     return outs[0] if len(outs) == 1 else torch.cat(outs)
 
 
+def _ffn(block: Block, h: torch.Tensor, w1: torch.Tensor, w2: torch.Tensor) -> torch.Tensor:
+    """``Block.ffn`` with 2-D override weights as plain ``linear`` calls (one matmul over all rows, where the
+    broadcasting einsum of ``Block.ffn`` would run one small matmul per sample)."""
+    return F.linear(block.dropout(F.gelu(F.linear(h, w1, block.fc1.bias))), w2, block.fc2.bias)
+
+
 def trunk_grouped(
     trunk: Trunk,
     tokens: torch.Tensor,
@@ -81,18 +88,17 @@ def trunk_grouped(
     flat = pair_idx.reshape(-1)
     order = torch.argsort(flat, stable=True)
     used, counts = torch.unique_consecutive(flat[order], return_counts=True)
-    bounds = [0, *torch.cumsum(counts, 0).tolist()]
+    sizes = counts.tolist()
     weights = ffn_weights(used)
     x = tokens[order // k]  # [R, T, d], rows grouped by pair
     for block, (w1, w2) in zip(trunk.blocks, weights, strict=True):
         h = block.ln1(x)
         a, _ = block.attn(h, h, h, need_weights=False)
         x = x + block.dropout(a)
-        h = block.ln2(x)
-        ffn = torch.cat(
-            [block.ffn(h[bounds[u] : bounds[u + 1]], (w1[u], w2[u])) for u in range(len(used))],
-            dim=0,
-        )
+        # split / unbind (not indexing): their backward concatenates / stacks the pieces' gradients instead of
+        # zero-filling a full-size gradient per piece (which cost ~2/3 of a step).
+        parts = zip(block.ln2(x).split(sizes), w1.unbind(0), w2.unbind(0), strict=True)
+        ffn = torch.cat([_ffn(block, hu, a1, a2) for hu, a1, a2 in parts], dim=0)
         x = x + block.dropout(ffn)
     pooled = trunk.ln_f(x).mean(dim=-2)  # [R, d] in sorted order
     inverse = torch.empty_like(order)
