@@ -284,7 +284,7 @@ def test_topk_with_all_pairs_equals_exact_including_gradients() -> None:
         m.train()
         loss, logs = m.compute_loss(batches)
         loss.backward()
-        losses.append(float(loss))
+        losses.append(float(loss.detach()))
     assert losses[0] == pytest.approx(losses[1], rel=1e-5)
     assert logs["route_mass"] == pytest.approx(1.0)
     w_e, w_f = exact.base.trunk.blocks[0].fc1.weight.grad, full.base.trunk.blocks[0].fc1.weight.grad
