@@ -241,7 +241,7 @@ def write_markdown(table: dict, path: Path, footer: str) -> None:
     lines += [
         "",
         "Figures: `table1_success.png` (ours vs paper per task); `loss_curves.png` (like the paper's Fig. 3: each "
-        "method's training objective on training batches and on the held-out validation episodes per logged step; "
+        "method's imitation loss on training batches and on the held-out validation episodes per logged step; "
         "MoDP's curve continues after the steps of its HPT π_base).",
     ]
     path.write_text("\n".join(lines) + "\n" + footer)
@@ -306,27 +306,50 @@ def write_csv(table: dict, path: Path) -> None:
     df.to_csv(path, index=False, float_format="%.4f")
 
 
+def _policy_of(run_dir: Path) -> str | None:
+    import yaml
+
+    try:
+        return (yaml.safe_load((Path(run_dir) / "config.yaml").read_text()) or {}).get("policy")
+    except (OSError, ValueError):
+        return None
+
+
 def load_loss_curves(run_dir: Path):
-    """``train_log.csv`` of a run as a DataFrame with ``step``, ``loss`` and, where logged, ``val_loss``."""
+    """A run's imitation-loss curves: DataFrame ``step``, ``train`` (every logged step) and ``val`` (validation
+    steps, NaN elsewhere), or None without a train_log.csv.
+
+    ``train`` is train_log.csv's ``action_loss`` (HPT: equal to ``loss``). ``val`` comes from
+    ``val_action_loss.csv`` (the imitation loss on the held-out episodes); for an HPT run without that file it is
+    ``val_loss``, which for HPT is the same quantity. MoDP's ``val_loss`` includes λ·L_AEPD and is not used.
+    """
     import pandas as pd
 
-    path = Path(run_dir) / "train_log.csv"
+    run_dir = Path(run_dir)
+    path = run_dir / "train_log.csv"
     if not path.exists():
         return None
     df = pd.read_csv(path)
     if "step" not in df.columns or "loss" not in df.columns:
         raise BenchError("train_log.csv needs columns step and loss", path, "columns")
-    return df
+    out = pd.DataFrame({"step": df["step"], "train": df["action_loss"] if "action_loss" in df else df["loss"]})
+    out["val"] = float("nan")
+    val_path = run_dir / "val_action_loss.csv"
+    if val_path.exists():
+        v = pd.read_csv(val_path).drop_duplicates("step", keep="last").set_index("step")["val_action_loss"]
+        out["val"] = out["step"].map(v)
+    elif _policy_of(run_dir) == "hpt" and "val_loss" in df:
+        out["val"] = pd.to_numeric(df["val_loss"], errors="coerce")
+    return out
 
 
 def _step_offset(run: dict, runs: list[dict]) -> int:
     """Steps a run's policy was trained before its own log starts: MoDP continues from its HPT π_base, so its
     curve is drawn after the base run's steps (the x axis counts every optimiser step the weights have seen)."""
-    cfg_path = Path(run["_dir"]) / "config.yaml"
-    try:
-        import yaml
+    import yaml
 
-        cfg = yaml.safe_load(cfg_path.read_text()) or {}
+    try:
+        cfg = yaml.safe_load((Path(run["_dir"]) / "config.yaml").read_text()) or {}
     except (OSError, ValueError):
         return 0
     if cfg.get("policy") != "modp":
@@ -339,10 +362,9 @@ def _step_offset(run: dict, runs: list[dict]) -> int:
 
 
 def plot_loss_curves(runs: list[dict], path: Path) -> bool:
-    """Training (dashed) and validation (solid) loss per logged step for each method, one panel per mode, with
-    an inset on the later half of training (as Fig. 3). The loss is each method's training objective (HPT:
-    smooth-L1 on action chunks; MoDP: its imitation loss + λ·L_AEPD), on training batches and on the held-out
-    episodes. Returns False when no run has a log."""
+    """Training (dashed) and validation (solid) imitation loss per logged step for each method, one panel per
+    mode, with an inset on the later half of training (as Fig. 3); see :func:`load_loss_curves`. Returns False
+    when no run has a log."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -371,16 +393,16 @@ def plot_loss_curves(runs: list[dict], path: Path) -> bool:
             color = METHOD_COLOR.get(r["method"])
             name = f"{METHOD_LABEL.get(r['method'], r['method'])} s{r['seed']}"
             late = df[df["step"] >= cut]
-            ax.plot(df["step"], df["loss"], ls="--", color=color, alpha=0.7, label=f"{name} train")
-            inset.plot(late["step"], late["loss"], ls="--", color=color, alpha=0.7)
-            if "val_loss" in df.columns and df["val_loss"].notna().any():
-                v = df.dropna(subset=["val_loss"])
+            ax.plot(df["step"], df["train"], ls="--", color=color, alpha=0.7, label=f"{name} train")
+            inset.plot(late["step"], late["train"], ls="--", color=color, alpha=0.7)
+            if df["val"].notna().any():
+                v = df.dropna(subset=["val"])
                 lv = v[v["step"] >= cut]
-                ax.plot(v["step"], v["val_loss"], ls="-", marker=".", color=color, label=f"{name} val")
-                inset.plot(lv["step"], lv["val_loss"], ls="-", marker=".", color=color)
-        ax.set_title(f"MetaWorld MT21, {mode}: training (dashed) and validation (solid) loss")
+                ax.plot(v["step"], v["val"], ls="-", marker=".", color=color, label=f"{name} val")
+                inset.plot(lv["step"], lv["val"], ls="-", marker=".", color=color)
+        ax.set_title(f"MetaWorld, {mode}: training (dashed) and validation (solid) loss")
         ax.set_xlabel("optimiser step (MoDP continues from its HPT π_base)")
-        ax.set_ylabel("training objective")
+        ax.set_ylabel("imitation loss (smooth-L1, normalised actions)")
         ax.set_yscale("log")
         inset.set_yscale("log")
         inset.tick_params(labelsize=7)

@@ -42,6 +42,7 @@ DEFAULT_RUNS = REPO_ROOT / "results" / "metaworld" / "runs"
 CONFIG = "config.yaml"
 METRICS = "metrics.json"
 EVAL_PARTIAL = "eval_tasks.json"
+VAL_ACTION_LOG = "val_action_loss.csv"
 VAL_FRACTION = 0.10
 #: MetaWorld settings applied over the method file before the user's ``--set`` (which wins). The grid's
 #: batch of 80 spreads over 20 cells; with 21 tasks we keep 8 samples per task per step.
@@ -317,6 +318,8 @@ def _train(cfg, method_file, episodes_by_cell, base, run_dir, dev, console, prog
         f"{dataset.per_cell(train_cfg.batch_size)} samples/task on {dev}"
     )
     extra = {"model": dict(cfg["model"]), "dims": [dict(d) for d in dims], "policy": cfg["policy"]}
+    if not (run_dir / "checkpoint.pt").exists():
+        (run_dir / VAL_ACTION_LOG).unlink(missing_ok=True)
     res = train(
         policy,
         dataset,
@@ -327,12 +330,46 @@ def _train(cfg, method_file, episodes_by_cell, base, run_dir, dev, console, prog
         progress=progress,
         console=console,
         description=f"train {cfg['method']}",
+        on_log=ValActionLog(policy, dataset, dev, run_dir / VAL_ACTION_LOG),
     )
     if res.resumed_from:
         console.print(f"resumed from step {res.resumed_from}")
     info = {"train_s": res.train_s, "samples_per_s": res.samples_per_s, "final": res.final}
     info["resumed_from"] = res.resumed_from
     return policy, dataset.normalizers, info
+
+
+class ValActionLog:
+    """``on_log`` hook of :func:`modp_bench.train.train`: at every validation step, the imitation loss alone
+    (``logs["action_loss"]``) on the held-out episodes, appended to ``val_action_loss.csv``.
+
+    train_log.csv's ``val_loss`` is each method's whole objective (MoDP adds λ·L_AEPD), so HPT's and MoDP's
+    ``val_loss`` are not on one scale; this column is (Fig. 3 compares them). A resumed run appends the steps it
+    recomputes again; readers keep the last row per step.
+    """
+
+    def __init__(self, policy: torch.nn.Module, dataset, device: torch.device, path: Path) -> None:
+        from ..data.dataset import to_device
+
+        self.policy, self.path = policy, path
+        self.val = to_device(dataset.val_batches(), device)
+
+    def __call__(self, row: dict[str, Any]) -> None:
+        if row.get("val_loss", "") == "" or not self.val:
+            return
+        was_training = self.policy.training
+        self.policy.eval()
+        try:
+            with torch.no_grad():
+                loss, logs = self.policy.compute_loss(self.val)
+        finally:
+            self.policy.train(was_training)
+        value = float(logs.get("action_loss", float(loss)))
+        new = not self.path.exists()
+        with self.path.open("a") as f:
+            if new:
+                f.write("step,val_action_loss\n")
+            f.write(f"{int(row['step'])},{value}\n")
 
 
 def _evaluate(policy, normalizers, tasks, ev, run_dir, dev, console, progress):
