@@ -157,6 +157,10 @@ def test_tiny_collect_run_report_on_two_tasks(tmp_path):
         assert "loss" in header and "val_loss" in header and len(log) == 1 + 3
         val = [row.split(",")[header.index("val_loss")] for row in log[1:]]
         assert all(float(v) > 0 for v in val)  # one held-out episode per task
+        vrows = (run_dir / "val_action_loss.csv").read_text().splitlines()
+        assert vrows[0] == "step,val_action_loss" and [r.split(",")[0] for r in vrows[1:]] == ["1", "2", "3"]
+        if method == "hpt":  # HPT's objective is its imitation loss: the two validation columns agree
+            assert [float(r.split(",")[1]) for r in vrows[1:]] == pytest.approx([float(v) for v in val], rel=1e-5)
         assert (run_dir / "config.yaml").exists() and (run_dir / "checkpoint.pt").exists()
 
     # A different config in the same folder is refused (exit 2), the finished run untouched.
