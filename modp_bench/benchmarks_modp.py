@@ -22,29 +22,43 @@ import os
 import statistics
 import time
 from pathlib import Path
+from typing import Any
 
 import torch
 
 from . import provenance
 from .models.hpt import ModelConfig
 
+GAMMAS = (0.01, 0.05, 0.1)
+
 
 class SyntheticDataset:
-    """A ChunkDataset stand-in (``sample(batch_size, generator)``, ``cells``): fixed random samples per cell."""
+    """A ChunkDataset stand-in (``sample(batch_size, generator)``, ``cells``) with learnable compositional data.
+
+    Agent observations ~ N(μ_α, 1), env observations ~ N(μ_ε, 1) (a per-agent / per-env mean, so that agents and
+    envs differ in distribution, not only in size); the action chunk is ``tanh(A_α s_α + B_ε s_ε)`` repeated over
+    the horizon, with a map per agent and per env — a compositional structure a policy can learn.
+    """
 
     def __init__(self, cells: list[tuple[str, str]], dims: tuple[dict, dict, dict], horizon: int, per_cell: int = 512):
         g = torch.Generator().manual_seed(0)
         agent_dims, env_dims, action_dims = dims
         self.cells = list(cells)
-        self.data = {
-            (a, e): {
-                "agent_obs": torch.randn(per_cell, agent_dims[a], generator=g),
-                "env_obs": torch.randn(per_cell, env_dims[e], generator=g),
-                "actions": torch.rand(per_cell, horizon, action_dims[a], generator=g) * 2 - 1,
+        mu_a = {a: torch.randn(n, generator=g) * 0.5 for a, n in agent_dims.items()}
+        mu_e = {e: torch.randn(n, generator=g) * 0.5 for e, n in env_dims.items()}
+        maps_a = {a: torch.randn(n, action_dims[a], generator=g) / n**0.5 for a, n in agent_dims.items()}
+        maps_e = {e: torch.randn(n, 12, generator=g) / n**0.5 for e, n in env_dims.items()}
+        self.data = {}
+        for a, e in self.cells:
+            sa = mu_a[a] + torch.randn(per_cell, agent_dims[a], generator=g)
+            se = mu_e[e] + torch.randn(per_cell, env_dims[e], generator=g)
+            act = torch.tanh(sa @ maps_a[a] + (se @ maps_e[e])[:, : action_dims[a]])
+            self.data[(a, e)] = {
+                "agent_obs": sa,
+                "env_obs": se,
+                "actions": act.unsqueeze(1).expand(-1, horizon, -1).contiguous(),
                 "valid": torch.ones(per_cell, horizon, dtype=torch.bool),
             }
-            for a, e in self.cells
-        }
 
     def per_cell(self, batch_size: int) -> int:
         return max(1, int(batch_size) // len(self.cells))
@@ -107,11 +121,46 @@ def _step_fn(policy: torch.nn.Module, dataset: SyntheticDataset, batch_size: int
     return step
 
 
-def bench_modp(steps: int = 20, out: Path | str = Path("results"), rounds_slow: int | None = None) -> dict:
+def _mask_study(base: torch.nn.Module, dataset: SyntheticDataset, default: Any) -> dict:
+    """What ``prepare`` gives on π_base: mask density per γ, the masks' cost in loss, what x carries, AEPD purity."""
+    from .models.modp import MoDPPolicy
+
+    rows = {}
+    for gamma in GAMMAS:
+        torch.manual_seed(0)
+        m = MoDPPolicy.from_base(base, {**default.to_dict(), "gamma": gamma})
+        rows[str(gamma)] = m.prepare(dataset)
+    # x: variance between agents / between envs / within cells, and the AEPD diagnostics after prepare
+    batches = dataset.sample(64 * len(dataset.cells), torch.Generator().manual_seed(7))
+    with torch.no_grad():
+        _, x, segments = m._encode_batches(batches)
+    per_cell = {(a, e): x[s:t] for s, t, a, e in segments}
+
+    def between(key: int) -> float:
+        groups = {}
+        for cell, xs in per_cell.items():
+            groups.setdefault(cell[key], []).append(xs)
+        means = torch.stack([torch.cat(v).mean(0) for v in groups.values()])
+        return float(means.var(0, unbiased=False).mean())
+
+    within = float(torch.stack([xs.var(0, unbiased=False).mean() for xs in per_cell.values()]).mean())
+    diag = m.diagnostics([(b["agent"], b["env"], b["agent_obs"], b["env_obs"]) for b in batches])
+    return {
+        "per_gamma": rows,
+        "x_variance": {"between_agents": between(0), "between_envs": between(1), "within_cells": within},
+        "diagnostics": {k: diag[k] for k in ("agent_purity", "env_purity", "leakage", "mean_normalised_entropy")},
+    }
+
+
+def bench_modp(
+    steps: int = 20, out: Path | str = Path("results"), rounds_slow: int | None = None, pretrain_steps: int = 150
+) -> dict:
     """Time HPT, default MoDP (top-k), exact batched and exact naive MoDP steps; write bench_modp.md/.json.
 
-    ``steps`` timed rounds of the fast configurations; the exact mixtures (≈ K² × the trunk work) get
-    ``rounds_slow`` rounds (default ``max(3, steps // 4)``). Two untimed warm-up steps each.
+    π_base is an HPT trained ``pretrain_steps`` steps on the synthetic data; before timing, what ``prepare``
+    gives on it is recorded for γ ∈ ``GAMMAS`` (:func:`_mask_study`). ``steps`` timed rounds of the fast
+    configurations; the exact mixtures (≈ K² × the trunk work) get ``rounds_slow`` rounds (default
+    ``max(3, steps // 4)``). Two untimed warm-up steps each.
     """
     from .methods import resolve_method
     from .models.hpt import HPTPolicy
@@ -126,11 +175,14 @@ def bench_modp(steps: int = 20, out: Path | str = Path("results"), rounds_slow: 
     cells, dims, test_cells = _grid_setup()
     dataset = SyntheticDataset(cells, dims, model_cfg.horizon)
     base = HPTPolicy(model_cfg, *dims)
+    # π_base: a short HPT training on the synthetic data (masks of a random network would mean nothing).
+    hpt_step = _step_fn(base, dataset, batch_size, 0)
+    for _ in range(pretrain_steps):
+        hpt_logs = hpt_step()
+    study = _mask_study(base, dataset, default)
 
-    # Masks and prototypes as after a real prepare (shorter warm-up: the masks' density is what costs).
-    prep = {"aepd_warmup_steps": 50, "sensitivity_batches": 2}
     variants: dict[str, MoDPPolicy] = {}
-    ref = MoDPPolicy.from_base(base, {**default.to_dict(), **prep})
+    ref = MoDPPolicy.from_base(base, default.to_dict())
     ref.prepare(dataset)
     state = ref.state_dict()
     configs = {
@@ -141,7 +193,7 @@ def bench_modp(steps: int = 20, out: Path | str = Path("results"), rounds_slow: 
         "modp_exact_naive": {"route_topk": 0, "route_impl": "naive"},
     }
     for name, over in configs.items():
-        m = MoDPPolicy.from_base(base, {**default.to_dict(), **prep, **over})
+        m = MoDPPolicy.from_base(base, {**default.to_dict(), **over})
         m.load_state_dict(state)
         variants[name] = m
 
@@ -191,6 +243,9 @@ def bench_modp(steps: int = 20, out: Path | str = Path("results"), rounds_slow: 
         "num_pairs": default.num_pairs,
         "default_route_topk": default.route_topk,
         "mask_keep": ref.mask_keep_fraction(),
+        "pretrain_steps": pretrain_steps,
+        "pretrain_final_loss": float(hpt_logs["loss"]) if pretrain_steps else None,
+        "mask_study": study,
         "rounds": {n: len(t) for n, t in times.items()},
         "step_s_median": med,
         "step_s_all": times,
@@ -251,6 +306,35 @@ def _markdown(r: dict) -> str:
         "",
         "Timings depend on the machine and its load (this one is shared); the ratios, measured in one process "
         "with interleaved rounds, are what the bars are about. Raw per-round times: bench_modp.json.",
+    ]
+    st = r["mask_study"]
+    lines += [
+        "",
+        "## What `prepare` gives (PPD masks, Eq. 9; AEPD after its warm-up)",
+        "",
+        f"π_base = HPT trained {r['pretrain_steps']} steps on the synthetic data (final loss "
+        f"{r['pretrain_final_loss']:.4f}); defaults of baselines/modp.yaml except γ. Keep = share of FFN weights the "
+        "masks keep (mean over pairs and matrices); Jaccard = mean overlap of two pairs' kept sets; losses = "
+        "imitation loss of π_base and of the freshly masked mixture on one batch.",
+        "",
+        "| γ | keep | Jaccard | π_base loss | initial MoDP loss | initial route mass |",
+        "|---:|---:|---:|---:|---:|---:|",
+    ]
+    for gamma, row in st["per_gamma"].items():
+        lines.append(
+            f"| {gamma} | {row['mask_keep']:.1%} | {row['mask_jaccard']:.3f} | {row['base_loss']:.4f} | "
+            f"{row['initial_loss']:.4f} | {row.get('initial_route_mass', float('nan')):.3f} |"
+        )
+    xv, dg = st["x_variance"], st["diagnostics"]
+    lines += [
+        "",
+        f"Interaction embedding x (mean of the stem tokens), mean per-dimension variance: between agents "
+        f"{xv['between_agents']:.4f}, between envs {xv['between_envs']:.4f}, within cells {xv['within_cells']:.4f}.",
+        f"AEPD after the warm-up (argmax prototypes vs the true labels): agent NMI {dg['agent_purity']['nmi']:.3f} "
+        f"(purity {dg['agent_purity']['purity']:.3f}), env NMI {dg['env_purity']['nmi']:.3f} "
+        f"(purity {dg['env_purity']['purity']:.3f}); leakage: agent prototypes vs env NMI "
+        f"{dg['leakage']['agent_prototypes_vs_env_nmi']:.3f}, env prototypes vs agent NMI "
+        f"{dg['leakage']['env_prototypes_vs_agent_nmi']:.3f}.",
     ]
     return "\n".join(lines) + "\n" + provenance.markdown_footer(r["provenance"])
 
