@@ -228,6 +228,15 @@ def test_after_step_moves_masks_with_the_gradient_window() -> None:
         assert soft.min() >= 0 and soft.max() <= 1 and torch.equal(m.masks(key), soft > m.cfg.gamma)
 
 
+def test_eq12_window_accumulates_with_a_frozen_trunk() -> None:
+    m = modp()
+    for p in m.base.trunk.parameters():
+        p.requires_grad_(False)
+    loss, _ = m.compute_loss(dataset().sample(12, torch.Generator().manual_seed(0)))
+    loss.backward()
+    assert float(m.gacc_0_fc1.abs().sum()) > 0 and m.base.trunk.blocks[0].fc1.weight.grad is None
+
+
 # -- DPR (Eq. 10) -------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("topk", [0, 2])
 def test_eq10_all_ones_masks_reproduce_base(topk: int) -> None:

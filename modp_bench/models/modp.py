@@ -182,6 +182,7 @@ class MoDPPolicy(nn.Module):
             self.cond = nn.Linear(2 * cfg.proto_dim, d)
             nn.init.zeros_(self.cond.weight)
             nn.init.zeros_(self.cond.bias)
+        dev = base.type_embed.device
         self._matrices: list[tuple[str, int, str]] = []
         if cfg.policy_prototypes:
             for i, (w1, w2) in enumerate(base.trunk.ffn_parameters()):
@@ -192,8 +193,7 @@ class MoDPPolicy(nn.Module):
                     self.register_buffer(f"soft_{key}", torch.ones(shape, device=w.device))
                     self.register_buffer(f"gacc_{key}", torch.zeros(shape, device=w.device))
                     self._matrices.append((key, i, name))
-            self.register_buffer("gacc_mass", torch.zeros(cfg.num_pairs))
-        dev = base.type_embed.device
+            self.register_buffer("gacc_mass", torch.zeros(cfg.num_pairs, device=dev))
         self.register_buffer("cell_x_mean", torch.zeros(len(self.agents), len(self.envs), d_x, device=dev))
         self.register_buffer(
             "cell_x_count", torch.zeros(len(self.agents), len(self.envs), dtype=torch.long, device=dev)
@@ -248,7 +248,9 @@ class MoDPPolicy(nn.Module):
         for key, i, name in self._matrices:
             m = self.masks(key) if used is None else self.masks(key)[used]
             w_eff = ppd.masked_weights(m, self._weight(i, name))
-            if track and w_eff.requires_grad:
+            if track:
+                if not w_eff.requires_grad:  # frozen trunk: Eq. 12 still needs ∂L/∂(M⊙W)
+                    w_eff.requires_grad_(True)
                 w_eff.register_hook(self._accumulate_hook(key, used))
             out[i][0 if name == "fc1" else 1] = w_eff
         return [(a, b) for a, b in out]
@@ -681,7 +683,7 @@ class MoDPPolicy(nn.Module):
             "agent_env_prototypes": self.cfg.agent_env_prototypes,
             "policy_prototypes": self.cfg.policy_prototypes,
         }
-        if self.cfg.route_topk > 0:
+        if self.cfg.route_topk > 0 and self.cfg.policy_prototypes:
             _, _, mass = R.topk_pairs(torch.cat(wps), self.cfg.route_topk)
             out["route_mass_mean"] = float(mass.mean())
             out["route_mass_min"] = float(mass.min())
