@@ -49,6 +49,19 @@ def pose_of(entity: Any) -> tuple[np.ndarray, np.ndarray]:
     return _np(pose.p).reshape(3), _np(pose.q).reshape(4)
 
 
+def matrix_of(entity: Any) -> np.ndarray:
+    """World 4x4 transform of a ManiSkill actor or link (batch of one), via SAPIEN's own conversion."""
+    objs = getattr(entity, "_objs", None)
+    if objs is not None and len(objs) == 1:
+        obj = objs[0]
+        pose = obj.entity_pose if hasattr(obj, "entity_pose") else obj.pose
+        return np.asarray(pose.to_transformation_matrix(), dtype=np.float64)
+    p, q = pose_of(entity)
+    m = np.eye(4)
+    m[:3, :3], m[:3, 3] = quat2mat(q), p
+    return m
+
+
 def qmult(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product of wxyz quaternions (plain numpy: this runs every control step)."""
     w1, x1, y1, z1 = a
@@ -139,6 +152,8 @@ class RobotIO:
             getattr(self.agent, n) for n in ("finger1_link", "finger2_link") if hasattr(self.agent, n)
         ]
         self._finger_local: list[tuple[Any, np.ndarray]] | None = None
+        self._root_rot: np.ndarray | None = None
+        self.refresh()
 
     def _width(self, key: str) -> int:
         s = self.slices[key]
@@ -156,11 +171,22 @@ class RobotIO:
         return GripperValues(open=low, closed=high)
 
     # --- state -----------------------------------------------------------------------------------------
+    def refresh(self) -> None:
+        """Forget the poses read during the previous control step (call once at the start of ``act``)."""
+        self._tcp = None
+        self._fingers = None
+        if self.has_base:
+            self._root_rot = None
+
     def tcp_pose(self) -> tuple[np.ndarray, np.ndarray]:
-        return pose_of(self.tcp)
+        if self._tcp is None:
+            self._tcp = pose_of(self.tcp)
+        return self._tcp
 
     def finger_points(self) -> np.ndarray:
         """World-frame vertices of the finger links' collision meshes, ``[N, 3]`` (empty if unknown)."""
+        if self._fingers is not None:
+            return self._fingers
         if self._finger_local is None:
             from mani_skill.utils.geometry.trimesh_utils import get_component_mesh
 
@@ -171,9 +197,10 @@ class RobotIO:
                     self._finger_local.append((link, np.asarray(mesh.vertices, dtype=np.float64)))
         pts = []
         for link, local in self._finger_local:
-            p, q = pose_of(link)
-            pts.append(local @ quat2mat(q).T + p)
-        return np.concatenate(pts) if pts else np.zeros((0, 3))
+            m = matrix_of(link)
+            pts.append(local @ m[:3, :3].T + m[:3, 3])
+        self._fingers = np.concatenate(pts) if pts else np.zeros((0, 3))
+        return self._fingers
 
     def tip_offset(self, depth: float = 0.005) -> np.ndarray:
         """Vector from the TCP to the centre of the lowest finger points (within ``depth`` of the lowest).
@@ -195,8 +222,10 @@ class RobotIO:
         return pts.mean(axis=0) - p if len(pts) else np.zeros(3)
 
     def root_rotation(self) -> np.ndarray:
-        """World-from-root rotation of the EE controller's frame (3x3)."""
-        return quat2mat(pose_of(self.arm.root_link)[1])
+        """World-from-root rotation of the EE controller's frame (3x3); constant for a fixed base."""
+        if self._root_rot is None:
+            self._root_rot = matrix_of(self.arm.root_link)[:3, :3]
+        return self._root_rot
 
     def base_pose(self) -> tuple[np.ndarray, np.ndarray]:
         return pose_of(self.agent.robot.links[0] if not hasattr(self.agent, "base_link") else self.agent.base_link)

@@ -34,7 +34,12 @@ class Expert:
     family: str = ""
 
     def reset(self, env: Any, seed: int | None = None) -> None:
-        self.io = RobotIO(env)
+        # One RobotIO per built robot (a reconfiguration builds a new agent): it caches the finger meshes.
+        io = getattr(self, "io", None)
+        if io is None or io.agent is not env.unwrapped.agent:
+            io = RobotIO(env)
+        io.refresh()
+        self.io = io
         self.seed = seed
         self.q_reset = self.io.tcp_pose()[1]
 
@@ -77,7 +82,7 @@ class EpisodeResult:
     success: bool  # success at any step (the episode stops at the first success)
     steps: int  # env steps taken
     wall_s: float  # wall time of the episode, reset included
-    expert_s: float = 0.0  # of which in ``Expert.act``
+    expert_s: float = 0.0  # CPU seconds in ``Expert.act`` (wall clocks swing with a shared machine's load)
     actions: list[np.ndarray] = field(default_factory=list)
 
 
@@ -103,9 +108,9 @@ def run_episode(
     expert.reset(env, seed)
     steps, success, expert_s, actions = 0, False, 0.0, []
     while True:
-        t = time.perf_counter()
+        t = time.process_time()
         action = expert.act(env, obs)
-        expert_s += time.perf_counter() - t
+        expert_s += time.process_time() - t
         actions.append(action)
         obs, _, terminated, truncated, info = env.step(action)
         steps += 1

@@ -58,6 +58,7 @@ class DrawerExpert(Expert):
     def act(self, env: Any, obs: Any = None) -> np.ndarray:
         u = env.unwrapped
         io: RobotIO = self.io
+        io.refresh()
         g = io.gripper
         tcp, _ = io.tcp_pose()
         drawer_p = pose_of(u.drawer_link)[0]

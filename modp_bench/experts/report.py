@@ -44,7 +44,7 @@ class CellStats:
     max_steps: int
     wall_per_episode_s: float
     steps_per_s: float  # env steps / wall time (reset, expert and simulation together)
-    expert_ms_per_step: float
+    expert_ms_per_step: float  # CPU time of Expert.act
     failed_seeds: list[int]
 
     @property
@@ -275,8 +275,8 @@ def write_tables(
         lines += ["", "Failed seeds: " + "; ".join(f"{s.cell}: {', '.join(map(str, s.failed_seeds))}" for s in failed)]
     lines += [
         "",
-        "Steps/s include resets and the expert's own compute (column *expert ms/step*); they vary with the load",
-        "of the shared machine.",
+        "Steps/s are wall clock and include resets and the expert's own compute (*expert ms/step*, CPU time of",
+        "`Expert.act`); wall-clock rates vary with the load of the shared machine.",
         markdown_footer(prov),
     ]
     (out / "experts.md").write_text("\n".join(lines))

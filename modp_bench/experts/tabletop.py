@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from .base import RobotIO, pose_of
+from .base import RobotIO, pose_of, rotation_vector
 from .core import Expert
 
 
@@ -33,13 +33,15 @@ class PushCubeExpert(Expert):
 
     def reset(self, env: Any, seed: int | None = None) -> None:
         super().reset(env, seed)
+        self.goal = pose_of(env.unwrapped.goal_region)[0]  # kinematic: fixed for the episode
         self.phase = "above"
 
     def act(self, env: Any, obs: Any = None) -> np.ndarray:
         u = env.unwrapped
         io: RobotIO = self.io
+        io.refresh()
         cube, _ = pose_of(u.obj)
-        goal, _ = pose_of(u.goal_region)
+        goal = self.goal
         tcp, _ = io.tcp_pose()
         off = io.tip_offset()
         tip = tcp + off
@@ -81,25 +83,26 @@ class PlaceSphereExpert(Expert):
 
     family = "place_sphere"
     hover = 0.07  # m, pad height above the sphere centre before the descent
-    carry = 0.06  # m, sphere height above its resting height in the bin while carried
+    carry = 0.04  # m, sphere height above its resting height in the bin while carried (rim: 1.25 cm)
     close_steps = 6
     open_steps = 4
     pad_span = 0.02
-    mobile_pitch = (0.85, 45.0, 1.0, 45.0)  # constant: re-pitching with the sphere in hand loosens the grasp
+    mobile_pitch = (0.95, 60.0, 1.10, 30.0)
 
     def reset(self, env: Any, seed: int | None = None) -> None:
         super().reset(env, seed)
-        self.q_hand = self.hand_orientation()
         self.phase = "above"
         self.count = 0
 
     def act(self, env: Any, obs: Any = None) -> np.ndarray:
         u = env.unwrapped
         io: RobotIO = self.io
+        io.refresh()
         g = io.gripper
-        q = self.q_hand
         sphere, _ = pose_of(u.obj)
         bin_p, _ = pose_of(u.bin)
+        # Fetch re-pitches with the distance of the sphere (carried or not) or, once over it, of the bin.
+        q = self.hand_orientation(bin_p if self.phase in ("lower", "release", "retreat") else sphere)
         tcp, _ = io.tcp_pose()
         r = float(u.radius)
         rest_z = bin_p[2] + float(u.block_half_size[0]) + r  # sphere centre when resting in the bin
@@ -127,19 +130,25 @@ class PlaceSphereExpert(Expert):
             return io.action(io.arm_action(target, q, max_step=0.05), g.closed)
         if self.phase == "transfer":
             want = np.array([bin_p[0], bin_p[1], rest_z + self.carry])
-            if np.linalg.norm(sphere[:2] - bin_p[:2]) < 0.002:
+            # Over the bin and done re-pitching (the hand's rotation would swing the sphere while lowering).
+            settled = np.linalg.norm(rotation_vector(io.tcp_pose()[1], self.hand_orientation(bin_p))) < 0.05
+            if np.linalg.norm(sphere[:2] - bin_p[:2]) < 0.002 and settled:
                 self.phase, self.count, self.last_z = "lower", 0, float(sphere[2])
             return io.action(io.arm_action(tcp + (want - sphere), q, max_step=0.05), g.closed)
         if self.phase == "lower":
-            # Release low enough that the sphere cannot bounce out, or where the fingers meet the bin's rim
-            # (no more descent: Fetch's pitched fingers touch the rim ~1 cm above the resting height).
+            # Release low enough that the sphere cannot bounce out, or where the descent stalls on the rim
+            # (Fetch's pitched fingers touch the bin's side walls ~1 cm above the resting height); the
+            # sphere-sized hole then centres it, so a stalled release tolerates a few mm more offset.
             want = np.array([bin_p[0], bin_p[1], rest_z + 0.003])
             self.count = self.count + 1 if sphere[2] > self.last_z - 0.001 else 0
             self.last_z = min(self.last_z, sphere[2])
-            aligned = np.linalg.norm(sphere[:2] - bin_p[:2]) < 0.003
-            if aligned and (sphere[2] < rest_z + 0.006 or (self.count >= 3 and sphere[2] < rest_z + 0.015)):
+            off_xy = float(np.linalg.norm(sphere[:2] - bin_p[:2]))
+            low = sphere[2] < rest_z + 0.006 and off_xy < 0.003
+            stalled = self.count >= 3 and sphere[2] < rest_z + 0.015 and off_xy < 0.006
+            if low or stalled:
                 self.phase, self.count = "release", 0
-            return io.action(io.arm_action(tcp + (want - sphere), q, max_step=0.02), g.closed)
+            step = 0.02 if sphere[2] > rest_z + 0.02 else 0.008
+            return io.action(io.arm_action(tcp + (want - sphere), q, max_step=step), g.closed)
         if self.phase == "release":
             self.count += 1
             if self.count >= self.open_steps:
