@@ -1,7 +1,8 @@
 """``modp-bench collect`` (grid suite): N successful scripted demonstrations per cell, resumably.
 
-Each cell is collected in *chunks* of ``chunk_size`` consecutive demo seeds (chunk c = seeds
-``DEMO_SEED_START + c*K ...``). Every chunk runs in a freshly built env wrapped in ManiSkill's
+Each cell is collected in *chunks* of ``chunk_size`` kept episodes: chunk c tries consecutive demo seeds, from
+where chunk c-1 stopped (chunk 0 from ``DEMO_SEED_START``), until it has ``chunk_size`` successes (the last
+chunk: as many as are still needed). Every chunk runs in a freshly built env wrapped in ManiSkill's
 ``RecordEpisode``; successful episodes are flushed to ``<out>/<agent>_<env>.partial/chunk_<c>.h5/.json``,
 failed ones are discarded and counted. A fresh env per chunk matters: PhysX's CPU solver keeps contact caches
 across resets, so an episode's exact floats depend on the episodes simulated before it in the same scene. With
@@ -15,20 +16,23 @@ to the JSON, the HDF5 is renamed into place and the JSON last -- the JSON is the
 partial folder is removed. A complete cell is skipped; a foreign, truncated or mismatching file stops the
 command before anything runs (BenchError naming the file and field) and is never overwritten.
 
-Throughput: after each chunk the last kept episode's actions are replayed open loop in the same env (no expert,
-no recording) to time the raw simulator step rate of that env and control mode; the summary prints collection
-steps/s (every simulated step, kept or discarded, over the chunk's whole wall time: env build, resets, expert,
-recording, writing) next to it.
+Throughput: after each chunk its first and last kept episodes are replayed open loop in the same env (no
+expert, no recording) to time the raw simulator step rate of that env and control mode; the summary prints the
+collection rate (every simulated step, kept or discarded, over the chunk's whole span: env build, resets,
+expert, recording, writing) next to it, both per CPU second of the worker (robust to other jobs on a shared
+machine) and per wall-clock second.
 """
 
 from __future__ import annotations
 
+import importlib
 import json
 import os
 import shutil
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -43,8 +47,10 @@ from .store import FORMAT, CellPaths, cell_hash, cell_paths, check_meta, collect
 #: Successful demonstrations per cell by default (docs/experts.md, "Default N").
 DEFAULT_EPISODES = 50
 DEFAULT_OUT = Path("data/demos")
-#: Seeds per chunk (the unit of resumption; one env build per chunk).
-CHUNK_SIZE = 25
+#: Reward recorded with the demonstrations (see ``_run_chunk``).
+REWARD_MODE = "sparse"
+#: Successful episodes per chunk (the unit of resumption; one env build per chunk).
+CHUNK_SIZE = 50
 #: Give up on a cell after this many seeds without N successes: max(2 N + 20, N + chunk).
 PROGRESS_FILE = "progress.json"
 
@@ -64,18 +70,37 @@ class CellResult:
     discarded: int = 0
     steps: int = 0  # every simulated step (kept and discarded episodes)
     wall_s: float = 0.0  # collection wall time (raw-rate probes excluded)
+    cpu_s: float = 0.0  # the same span in this process's CPU time
     raw_steps: int = 0
-    raw_s: float = 0.0
-    expert_s: float = 0.0
+    raw_wall_s: float = 0.0
+    raw_cpu_s: float = 0.0
+    raw_reset_cpu_s: float = 0.0  # CPU time of the probes' resets
+    raw_episodes: int = 0
+    expert_s: float = 0.0  # CPU seconds in Expert.act
     discarded_seeds: list[int] = field(default_factory=list)
 
     @property
     def steps_per_s(self) -> float:
-        return self.steps / self.wall_s if self.wall_s > 0 else 0.0
+        """Collection rate per CPU second of the collecting process (see :func:`_probe_raw_rate`)."""
+        return self.steps / self.cpu_s if self.cpu_s > 0 else 0.0
 
     @property
     def raw_steps_per_s(self) -> float:
-        return self.raw_steps / self.raw_s if self.raw_s > 0 else 0.0
+        return self.raw_steps / self.raw_cpu_s if self.raw_cpu_s > 0 else 0.0
+
+    @property
+    def raw_episode_steps_per_s(self) -> float:
+        """Raw rate with each probe episode's reset counted, as collection counts every episode's reset."""
+        t = self.raw_cpu_s + self.raw_reset_cpu_s
+        return self.raw_steps / t if t > 0 else 0.0
+
+    @property
+    def wall_steps_per_s(self) -> float:
+        return self.steps / self.wall_s if self.wall_s > 0 else 0.0
+
+    @property
+    def raw_wall_steps_per_s(self) -> float:
+        return self.raw_steps / self.raw_wall_s if self.raw_wall_s > 0 else 0.0
 
 
 # ---- files ---------------------------------------------------------------------------------------------------
@@ -185,6 +210,21 @@ def _check_h5_matches(paths: CellPaths, meta: dict) -> None:
 # ---- one cell ------------------------------------------------------------------------------------------------
 
 
+@contextmanager
+def _json_written_at_close() -> Iterator[None]:
+    """RecordEpisode rewrites its whole JSON after every saved episode (quadratic in the episodes, ~15 ms each
+    by the end of a chunk); a chunk's files only count once renamed after ``close()``, which writes the JSON
+    itself, so the per-episode rewrites are skipped while the chunk runs (mani-skill 3.0.1's module global)."""
+    record_module = importlib.import_module("mani_skill.utils.wrappers.record")
+
+    real = record_module.dump_json
+    record_module.dump_json = lambda *args, **kwargs: None
+    try:
+        yield
+    finally:
+        record_module.dump_json = real
+
+
 def _run_chunk(
     grid: Grid,
     agent: str,
@@ -202,11 +242,13 @@ def _run_chunk(
     from ..experts.core import run_episode
     from ..grid.make import make_cell_env
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     stem = f"chunk_{index:04d}"
     for suffix in (".tmp.h5", ".tmp.json"):
         (paths.partial / f"{stem}{suffix}").unlink(missing_ok=True)
-    base = make_cell_env(grid, agent, env)
+    # Sparse reward (the success flag): the dense shaping terms cost ~10% of a step and imitation never reads
+    # them; observations, dynamics and the success test are the env's own.
+    base = make_cell_env(grid, agent, env, reward_mode=REWARD_MODE)
     rec = RecordEpisode(
         base,
         output_dir=str(paths.partial),
@@ -218,28 +260,34 @@ def _run_chunk(
         source_desc="modp-bench scripted expert with privileged state (modp_bench.experts)",
     )
     expert = expert_for(grid, agent, env)
-    kept, discarded, steps, tried, expert_s = [], [], 0, 0, 0.0
+    build_cpu = time.process_time() - c0
+    kept, discarded, steps, tried, expert_s, flush_cpu = [], [], 0, 0, 0.0, 0.0
+    first: tuple[int, list[np.ndarray]] | None = None
     last: tuple[int, list[np.ndarray]] | None = None
-    for seed in seeds:
-        if len(kept) >= needed:
-            break
-        res = run_episode(rec, expert, seed)
-        rec.flush_trajectory(save=res.success)
-        tried += 1
-        steps += res.steps
-        expert_s += res.expert_s
-        (kept if res.success else discarded).append(seed)
-        if res.success:
-            last = (seed, res.actions)
-        on_episode(res.success)
-    wall = time.perf_counter() - t0
+    with _json_written_at_close():
+        for seed in seeds:
+            if len(kept) >= needed:
+                break
+            res = run_episode(rec, expert, seed)
+            c = time.process_time()
+            rec.flush_trajectory(save=res.success)
+            flush_cpu += time.process_time() - c
+            tried += 1
+            steps += res.steps
+            expert_s += res.expert_s
+            (kept if res.success else discarded).append(seed)
+            if res.success:
+                first, last = first or (seed, res.actions), (seed, res.actions)
+            on_episode(res.success)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    probes = [p for p in (first, last if last is not first else None) if p is not None]
 
-    raw_steps, raw_s = _probe_raw_rate(rec.env, last)
-    t1 = time.perf_counter()
+    raw_steps, raw_wall, raw_cpu, raw_reset_cpu = _probe_raw_rate(rec.env, probes)
+    t1, c1 = time.perf_counter(), time.process_time()
     rec.close()  # writes and closes the chunk files and the env
     os.replace(paths.partial / f"{stem}.tmp.h5", paths.partial / f"{stem}.h5")
     os.replace(paths.partial / f"{stem}.tmp.json", paths.partial / f"{stem}.json")
-    wall += time.perf_counter() - t1
+    wall, cpu = wall + time.perf_counter() - t1, cpu + time.process_time() - c1
     return {
         "index": index,
         "seeds": [seeds.start, seeds.start + tried],
@@ -247,22 +295,37 @@ def _run_chunk(
         "discarded": discarded,
         "steps": steps,
         "wall_s": round(wall, 4),
-        "expert_s": round(expert_s, 4),
+        "cpu_s": round(cpu, 4),
+        "expert_cpu_s": round(expert_s, 4),
+        "build_cpu_s": round(build_cpu, 4),
+        "flush_cpu_s": round(flush_cpu, 4),
         "raw_steps": raw_steps,
-        "raw_s": round(raw_s, 4),
+        "raw_wall_s": round(raw_wall, 4),
+        "raw_cpu_s": round(raw_cpu, 4),
+        "raw_reset_cpu_s": round(raw_reset_cpu, 4),
+        "raw_episodes": len(probes),
     }
 
 
-def _probe_raw_rate(env: Any, episode: tuple[int, list[np.ndarray]] | None) -> tuple[int, float]:
-    """Replay one kept episode's actions open loop (no expert, no recording) and time ``env.step`` alone."""
-    if episode is None:
-        return 0, 0.0
-    seed, actions = episode
-    env.reset(seed=seed)
-    t = time.perf_counter()
-    for a in actions:
-        env.step(a)
-    return len(actions), time.perf_counter() - t
+def _probe_raw_rate(env: Any, episodes: list[tuple[int, list[np.ndarray]]]) -> tuple[int, float, float, float]:
+    """Replay kept episodes' actions open loop (no expert, no recording): ``(steps, wall s, CPU s, reset CPU s)``
+    of ``env.step`` alone, and of the resets -- the raw simulator rate of this env and control mode on the same
+    workload.
+
+    CPU time of this process is the fair clock on a machine shared with other jobs: wall-clock rates swing
+    with the neighbours' load between the probe and the collection, CPU seconds do not.
+    """
+    steps, wall, cpu, reset_cpu = 0, 0.0, 0.0, 0.0
+    for seed, actions in episodes:
+        c = time.process_time()
+        env.reset(seed=seed)
+        reset_cpu += time.process_time() - c
+        t, c = time.perf_counter(), time.process_time()
+        for a in actions:
+            env.step(a)
+        wall, cpu = wall + time.perf_counter() - t, cpu + time.process_time() - c
+        steps += len(actions)
+    return steps, wall, cpu, reset_cpu
 
 
 def collect_cell(
@@ -329,10 +392,12 @@ def collect_cell(
                 f"cell {key}",
             )
         index = len(progress["chunks"])
-        start = DEMO_SEED_START + index * chunk_size
-        if start + chunk_size - 1 > DEMO_SEED_END:
+        start = progress["chunks"][-1]["seeds"][1] if progress["chunks"] else DEMO_SEED_START
+        stop = min(start + max_seeds(n, chunk_size) - tried, DEMO_SEED_END + 1)
+        if stop <= start:
             raise BenchError("demonstration seed range exhausted", grid.source, f"cell {key}")
-        record = _run_chunk(grid, agent, env, paths, index, range(start, start + chunk_size), n - kept, on_episode)
+        want = min(chunk_size, n - kept)
+        record = _run_chunk(grid, agent, env, paths, index, range(start, stop), want, on_episode)
         progress["chunks"].append(record)
         _write_json_atomic(progress_path, progress)
         kept, disc = totals()
@@ -365,9 +430,13 @@ def _commit(grid: Grid, agent: str, env: str, paths: CellPaths, progress: dict) 
         res.discarded_seeds += c["discarded"]
         res.steps += c["steps"]
         res.wall_s += c["wall_s"]
-        res.expert_s += c["expert_s"]
+        res.cpu_s += c["cpu_s"]
+        res.expert_s += c["expert_cpu_s"]
         res.raw_steps += c["raw_steps"]
-        res.raw_s += c["raw_s"]
+        res.raw_wall_s += c["raw_wall_s"]
+        res.raw_cpu_s += c["raw_cpu_s"]
+        res.raw_reset_cpu_s += c["raw_reset_cpu_s"]
+        res.raw_episodes += c["raw_episodes"]
     res.episodes = len(meta["episodes"])
     spec = grid.envs[env]
     meta["modp"] = {
@@ -392,9 +461,15 @@ def _commit(grid: Grid, agent: str, env: str, paths: CellPaths, progress: dict) 
         "timing": {
             "steps": res.steps,
             "wall_s": round(res.wall_s, 3),
-            "steps_per_s": round(res.steps_per_s, 1),
-            "raw_steps_per_s": round(res.raw_steps_per_s, 1),
-            "expert_s": round(res.expert_s, 3),
+            "cpu_s": round(res.cpu_s, 3),
+            "steps_per_cpu_s": round(res.steps_per_s, 1),
+            "raw_steps_per_cpu_s": round(res.raw_steps_per_s, 1),
+            "raw_steps_per_cpu_s_with_resets": round(res.raw_episode_steps_per_s, 1),
+            "steps_per_wall_s": round(res.wall_steps_per_s, 1),
+            "raw_steps_per_wall_s": round(res.raw_wall_steps_per_s, 1),
+            "expert_cpu_s": round(res.expert_s, 3),
+            "build_cpu_s": round(sum(c["build_cpu_s"] for c in progress["chunks"]), 3),
+            "flush_cpu_s": round(sum(c["flush_cpu_s"] for c in progress["chunks"]), 3),
         },
         "provenance": provenance(),
     }
@@ -506,15 +581,15 @@ def collect_cmd(
 def _print_summary(console: Any, results: list[CellResult], n: int, out: Path) -> None:
     from rich.table import Table
 
-    table = Table(title=f"demonstrations in {out} ({n} per cell)")
-    for col in ("cell", "status", "kept", "discarded", "steps", "collect steps/s", "raw sim steps/s", "ratio"):
+    table = Table(title=f"demonstrations in {out} ({n} per cell); rates in env steps per CPU second of a worker")
+    cols = ("cell", "status", "kept", "discarded", "steps", "collect", "raw step", "ratio", "raw +reset", "ratio")
+    for col in cols:
         table.add_column(col, justify="right" if col not in ("cell", "status") else "left")
-    tot_steps = tot_wall = tot_raw_steps = tot_raw_s = 0.0
+    done = [r for r in results if r.status == "collected"]
     for r in results:
         if r.status != "collected":
-            table.add_row(r.cell, r.status, str(r.episodes), "", "", "", "", "")
+            table.add_row(r.cell, r.status, str(r.episodes), *[""] * 7)
             continue
-        ratio = r.steps_per_s / r.raw_steps_per_s if r.raw_steps_per_s else float("nan")
         table.add_row(
             r.cell,
             r.status,
@@ -523,18 +598,23 @@ def _print_summary(console: Any, results: list[CellResult], n: int, out: Path) -
             str(r.steps),
             f"{r.steps_per_s:.0f}",
             f"{r.raw_steps_per_s:.0f}",
-            f"{ratio:.0%}",
+            f"{r.steps_per_s / r.raw_steps_per_s:.0%}" if r.raw_steps_per_s else "",
+            f"{r.raw_episode_steps_per_s:.0f}",
+            f"{r.steps_per_s / r.raw_episode_steps_per_s:.0%}" if r.raw_episode_steps_per_s else "",
         )
-        tot_steps += r.steps
-        tot_wall += r.wall_s
-        tot_raw_steps += r.raw_steps
-        tot_raw_s += r.raw_s
     console.print(table)
-    if tot_wall > 0 and tot_raw_s > 0:
-        coll, raw = tot_steps / tot_wall, tot_raw_steps / tot_raw_s
+    if done and sum(r.raw_cpu_s for r in done) > 0:
+        tot = CellResult(cell="all", status="collected")
+        for r in done:
+            for f in ("steps", "wall_s", "cpu_s", "raw_steps", "raw_wall_s", "raw_cpu_s", "raw_reset_cpu_s"):
+                setattr(tot, f, getattr(tot, f) + getattr(r, f))
+        coll = tot.steps_per_s
         console.print(
-            f"collection throughput {coll:.0f} steps/s per worker vs raw simulator {raw:.0f} steps/s "
-            f"(same envs, same control mode, this run): {coll / raw:.0%}"
+            f"collection throughput {coll:.0f} env steps per CPU second vs the raw simulator on the same envs and "
+            f"control mode in this run: {tot.raw_steps_per_s:.0f} (env.step alone) = {coll / tot.raw_steps_per_s:.0%}, "
+            f"{tot.raw_episode_steps_per_s:.0f} (resets included) = {coll / tot.raw_episode_steps_per_s:.0%}; "
+            f"wall clock per worker {tot.wall_steps_per_s:.0f} vs {tot.raw_wall_steps_per_s:.0f} steps/s "
+            f"(swings with the machine's load)"
         )
 
 
