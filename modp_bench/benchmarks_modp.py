@@ -166,6 +166,7 @@ def bench_modp(
     from .models.hpt import HPTPolicy
     from .models.modp import MoDPConfig, MoDPPolicy
 
+    prov = provenance.collect()  # at the start: the commit whose code is measured
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(0)
@@ -257,7 +258,7 @@ def bench_modp(
         },
         "threads": torch.get_num_threads(),
         "omp_num_threads": os.environ.get("OMP_NUM_THREADS", "unset"),
-        "provenance": provenance.collect(),
+        "provenance": prov,
     }
     (out / "bench_modp.json").write_text(json.dumps(result, indent=2) + "\n")
     (out / "bench_modp.md").write_text(_markdown(result))
