@@ -503,8 +503,7 @@ class MoDPPolicy(nn.Module):
         was_training = self.training
         self.train()
         if cfg.aepd_loss and cfg.aepd_warmup_steps > 0:
-            params = [p for n, p in self.aepd.named_parameters()]
-            opt = torch.optim.Adam(params, lr=cfg.aepd_warmup_lr)
+            opt = torch.optim.Adam(self.aepd.parameters(), lr=cfg.aepd_warmup_lr)
             for step in range(cfg.aepd_warmup_steps):
                 batches = next(source)
                 with torch.no_grad():
