@@ -220,3 +220,17 @@ def test_collect_refuses_a_different_episode_count(collected, tmp_path):
     with pytest.raises(BenchError) as err:
         collect_cmd(cells="a5:e4", episodes=N + 1, out=d, chunk_size=CHUNK)
     assert err.value.field == "modp.episodes" and f"--episodes {N}" in err.value.message
+
+
+@pytest.mark.sim
+def test_collect_with_two_workers(tmp_path):
+    """``--workers 2``: two cells in spawned processes, both complete and loadable."""
+    from modp_bench.data.collect import collect_cmd
+    from modp_bench.data.store import load_cell_episodes
+
+    res = collect_cmd(cells="a5:e4,a4:e4", episodes=1, workers=2, out=tmp_path, chunk_size=1)
+    assert [(r.cell, r.status, r.episodes) for r in res] == [("a5:e4", "collected", 1), ("a4:e4", "collected", 1)]
+    assert all(r.raw_steps > 0 and r.cpu_s > 0 for r in res)
+    for agent in ("a5", "a4"):
+        (ep,) = load_cell_episodes(tmp_path, agent, "e4")
+        assert ep.success and ep.actions.shape[1] == 7

@@ -54,10 +54,31 @@ class CellPaths:
     partial: Path
 
 
+def _env_defaults(env_id: str) -> dict[str, Any]:
+    """The scalar keyword defaults of a registered env class (e.g. ModpPushCube-v1's ``fetch_workspace_dx``):
+    parameters that shape the episodes without appearing in the grid YAML."""
+    import inspect
+
+    from mani_skill.utils.registration import REGISTERED_ENVS
+
+    from ..grid import make  # noqa: F401  (registers the grid's envs)
+
+    spec = REGISTERED_ENVS.get(env_id)
+    if spec is None:
+        return {}
+    params = inspect.signature(spec.cls.__init__).parameters.values()
+    return {
+        p.name: p.default
+        for p in params
+        if p.default is not inspect.Parameter.empty and isinstance(p.default, (bool, int, float, str, type(None)))
+    }
+
+
 def cell_hash(grid: Grid, agent: str, env: str) -> str:
     """A short hash of everything that shapes a cell's episodes: control mode, sim backend, the agent's robot
-    and joint limits, the env id, its kwargs and episode limit. Descriptions and the *other* cells are left
-    out, so editing one cell of the grid does not invalidate the demonstrations of the others."""
+    and joint limits, the env id, its kwargs, its class's keyword defaults and the episode limit. Descriptions and
+    the *other* cells are left out, so editing one cell of the grid does not invalidate the demonstrations of
+    the others."""
     import hashlib
 
     a, e = grid.check_agent(agent), grid.check_env(env)
@@ -65,7 +86,12 @@ def cell_hash(grid: Grid, agent: str, env: str) -> str:
         "control_mode": grid.control_mode,
         "sim_backend": grid.sim_backend,
         "agent": {"robot_uid": a.robot_uid, "base_uid": a.base_uid, "joint_limits": a.joint_limits},
-        "env": {"env_id": e.env_id, "max_episode_steps": e.max_episode_steps, "kwargs": e.kwargs},
+        "env": {
+            "env_id": e.env_id,
+            "max_episode_steps": e.max_episode_steps,
+            "kwargs": e.kwargs,
+            "defaults": _env_defaults(e.env_id),
+        },
     }
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=list).encode()).hexdigest()[:12]
 
