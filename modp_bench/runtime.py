@@ -2,7 +2,8 @@
 
 Call :func:`configure` before importing ``mani_skill``. Order of precedence for assets
 (see README): ``MS_ASSET_DIR`` if set; else the project-local copy ``<repo>/.maniskill`` made by
-``scripts/setup.sh`` from ``../shared/maniskill_assets``; else ManiSkill downloads what it needs itself.
+``scripts/setup.sh`` from ``../shared/maniskill_assets`` (or that folder itself);
+else ManiSkill downloads what it needs itself.
 """
 
 from __future__ import annotations
@@ -17,9 +18,11 @@ PACKAGE_ROOT = Path(__file__).resolve().parent
 def configure() -> None:
     """Set the environment variables ManiSkill reads at import time (idempotent)."""
     if "MS_ASSET_DIR" not in os.environ:
-        local = REPO_ROOT / ".maniskill"
-        if (local / "data").is_dir():
-            os.environ["MS_ASSET_DIR"] = str(local)
+        # The project-local copy made by scripts/setup.sh; a checkout beside ../shared reads that directly.
+        for candidate in (REPO_ROOT / ".maniskill", REPO_ROOT.parent / "shared" / "maniskill_assets"):
+            if (candidate / "data").is_dir():
+                os.environ["MS_ASSET_DIR"] = str(candidate)
+                break
     os.environ.setdefault("MS_SKIP_ASSET_DOWNLOAD_PROMPT", "1")
     # Our policies and experts are single-threaded per env; keep torch from oversubscribing 2 cores.
     os.environ.setdefault("OMP_NUM_THREADS", os.environ.get("MODP_THREADS", "2"))
