@@ -113,7 +113,8 @@ class GripperValues:
 class RobotIO:
     """Turns world-frame wishes ("TCP to p, orientation q, gripper closed") into one raw action vector.
 
-    Built once per episode (``Expert.reset``) from ``env.unwrapped.agent.controller``.
+    Built from ``env.unwrapped.agent.controller`` when an expert first meets a robot (and again after a
+    reconfiguration builds a new one); poses read in a control step are cached until :meth:`refresh`.
     """
 
     def __init__(self, env: Any) -> None:
@@ -226,9 +227,6 @@ class RobotIO:
         if self._root_rot is None:
             self._root_rot = matrix_of(self.arm.root_link)[:3, :3]
         return self._root_rot
-
-    def base_pose(self) -> tuple[np.ndarray, np.ndarray]:
-        return pose_of(self.agent.robot.links[0] if not hasattr(self.agent, "base_link") else self.agent.base_link)
 
     # --- actions ---------------------------------------------------------------------------------------
     def zero(self) -> np.ndarray:

@@ -137,9 +137,9 @@ def experts_cmd(
         raise BenchError("must be positive", None, "--workers")
     grid = load_grid(grid_path)
     selected = grid.parse_cells(cells)
-    for a, e in selected:  # every selected cell needs an expert before anything runs
-        from . import expert_for
+    from . import expert_for
 
+    for a, e in selected:  # every selected cell needs an expert before anything runs
         expert_for(grid, a, e)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
