@@ -143,3 +143,24 @@ def test_experts_command_rejects_bad_options(tmp_path):
         experts_cmd(cells="a5:e4", episodes=0, out=tmp_path)
     assert err.value.field == "--episodes"
     assert not (tmp_path / "experts.md").exists()
+
+
+@pytest.mark.sim
+def test_experts_command_resumes_from_its_partial_file(sim, tmp_path, monkeypatch):
+    """A killed run leaves experts.partial.json; a rerun (same grid, episodes, commit) reuses its cells."""
+    import json
+    from dataclasses import asdict
+
+    from modp_bench import provenance
+    from modp_bench.experts.report import PARTIAL, experts_cmd, run_cell
+
+    monkeypatch.setattr(provenance, "git_commit", lambda: "0" * 40)  # others may commit meanwhile
+    done = run_cell(None, "a4", "e4", 1)
+    done.wall_per_episode_s = 123.0  # a marker no real run produces
+    key = {"grid_hash": GRID.hash(), "episodes": 1, "commit": "0" * 40}
+    (tmp_path / PARTIAL).write_text(json.dumps({"key": key, "cells": [asdict(done)]}))
+    stats = experts_cmd(cells="a4:e4,a5:e4", episodes=1, out=tmp_path)
+    assert [s.cell for s in stats] == ["a4:e4", "a5:e4"]
+    assert stats[0].wall_per_episode_s == 123.0 and stats[1].wall_per_episode_s < 123.0
+    assert "| a4:e4 | xarm6_robotiq |" in (tmp_path / "experts.md").read_text()
+    assert not (tmp_path / PARTIAL).exists()
