@@ -136,7 +136,7 @@ def build_table(runs: list[dict]) -> dict:
                 "method": method,
                 "mode": mode,
                 "seeds": [r["seed"] for r in col_runs],
-                "runs": [_run_summary(r) for r in col_runs],
+                "runs": [_run_summary(r, runs) for r in col_runs],
                 "cells": cells,
                 "average": avg,
             }
@@ -144,8 +144,9 @@ def build_table(runs: list[dict]) -> dict:
     return {"tasks": tasks, "columns": columns}
 
 
-def _run_summary(r: dict) -> dict:
+def _run_summary(r: dict, runs: list[dict]) -> dict:
     prov = r.get("provenance", {})
+    before = _step_offset(r, runs)
     return {
         "dir": _rel(r["_dir"]),
         "method": r["method"],
@@ -153,6 +154,8 @@ def _run_summary(r: dict) -> dict:
         "seed": r["seed"],
         "profile": r.get("profile"),
         "train_steps": r.get("train_steps"),
+        "base_steps": before,
+        "total_steps": int(r.get("train_steps") or 0) + before,
         "demos_per_task": r.get("demos_per_task"),
         "timing": r.get("timing", {}),
         "command": prov.get("command"),
@@ -228,17 +231,27 @@ def write_markdown(table: dict, path: Path, footer: str) -> None:
             "- The paper's printed averages (0.53 / 0.79 / 0.68 / 0.84) are shown as printed; the means of its rows "
             "are " + " / ".join(f"{_paper_row_mean(m, md):.3f}" for m, md in PAPER_COLUMNS) + "."
         )
-    lines += ["", "## Runs", "", "| column | seed | profile | train steps | demos/task | train s | eval s | command |"]
-    lines.append("|---|---:|---|---:|---:|---:|---:|---|")
+    lines += [
+        "",
+        "## Runs",
+        "",
+        "| column | seed | profile | own steps | total steps | demos/task | train s | eval s | command |",
+        "|---|---:|---|---:|---:|---:|---:|---:|---|",
+    ]
     for c in cols:
         for r in c["runs"]:
             tm = r["timing"] or {}
             lines.append(
                 f"| {_label(c['method'], c['mode'])} | {r['seed']} | {r['profile']} | {r['train_steps']} | "
-                f"{r['demos_per_task']} | {_num(tm.get('train_s'))} | {_num(tm.get('eval_s'))} | "
+                f"{r['total_steps']} | {r['demos_per_task']} | {_num(tm.get('train_s'))} | {_num(tm.get('eval_s'))} | "
                 f"`{r['command']}` (commit `{r['commit']}`) |"
             )
     lines += [
+        "",
+        "*own steps*: the run's optimiser steps; *total steps*: including those of the HPT π_base a MoDP run starts "
+        "from (MoDP is built on a trained HPT policy, docs/metaworld.md), i.e. every step its weights have seen. "
+        "*commit*: the checkout when the run wrote metrics.json (`-dirty`: with uncommitted changes in tracked "
+        "files).",
         "",
         "Figures: `table1_success.png` (ours vs paper per task); `loss_curves.png` (like the paper's Fig. 3: each "
         "method's imitation loss on training batches and on the held-out validation episodes per logged step; "
