@@ -453,10 +453,11 @@ def plot_success(table: dict, path: Path) -> None:
     ax.scatter([], [], marker="_", s=120, color="black", label="paper (Table 1)")
     ax.set_xticks(x)
     ax.set_xticklabels([t.removesuffix("-v3") for t in tasks], rotation=60, ha="right", fontsize=8)
-    ax.set_ylim(0, 1.05)
+    ax.set_ylim(0, 1.22)  # room for the legend above the bars
+    ax.set_yticks([0, 0.2, 0.4, 0.6, 0.8, 1.0])
     ax.set_ylabel("success rate (any step)")
     ax.set_title("MetaWorld MT21: ours (bars, 95% Wilson) vs the paper's Table 1 (black ticks)")
-    ax.legend(fontsize=7, ncol=2)
+    ax.legend(fontsize=7, ncol=len(cols) + 1, loc="upper center")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
