@@ -80,8 +80,9 @@ def build_table(runs: list[dict]) -> dict:
     if extra:
         raise BenchError(f"tasks outside Table 1 in runs: {', '.join(extra)}", runs[0]["_dir"], "cells")
     columns = []
-    for method, mode in _column_order(set(by_col)):
-        col_runs = sorted(by_col[(method, mode)], key=lambda r: r["seed"])
+    # Every Table-1 column appears (ours "not run" where no run exists), plus any other method found.
+    for method, mode in _column_order(set(by_col) | set(PAPER_COLUMNS)):
+        col_runs = sorted(by_col.get((method, mode), []), key=lambda r: r["seed"])
         cells = {}
         for t in tasks:
             k = sum(int(r["cells"][t]["successes_once"]) for r in col_runs if t in r["cells"])
@@ -98,7 +99,7 @@ def build_table(runs: list[dict]) -> dict:
                 "high": est.high,
                 "paper": paper_value(t, method, mode),
             }
-        avg = None
+        avg = _paper_only_average(tasks, method, mode)
         if cells:
             covered = [t for t in tasks if t in cells]
             full = [r for r in col_runs if all(t in r["cells"] for t in covered)]
@@ -115,13 +116,7 @@ def build_table(runs: list[dict]) -> dict:
                 n = sum(cells[t]["episodes"] for t in covered)
                 low, high = wilson_interval(k, n)
                 how = "wilson 95% over all episodes (one seed)"
-            paper_rows = [cells[t]["paper"] for t in covered]
-            if any(p is None for p in paper_rows):
-                paper_avg, paper_how = None, "no paper column"
-            elif len(covered) == len(MT21):
-                paper_avg, paper_how = PAPER_AVERAGE[PAPER_COLUMNS.index((method, mode))], "as printed in Table 1"
-            else:
-                paper_avg, paper_how = sum(paper_rows) / len(paper_rows), f"mean of Table 1 over these {len(covered)}"
+            paper_avg, paper_how = _paper_average(covered, method, mode)
             avg = {
                 "rate": value,
                 "low": low,
@@ -142,6 +137,23 @@ def build_table(runs: list[dict]) -> dict:
             }
         )
     return {"tasks": tasks, "columns": columns}
+
+
+def _paper_average(tasks: list[str], method: str, mode: str) -> tuple[float | None, str]:
+    rows = [paper_value(t, method, mode) for t in tasks]
+    if not rows or any(p is None for p in rows):
+        return None, "no paper column"
+    if len(tasks) == len(MT21):
+        return PAPER_AVERAGE[PAPER_COLUMNS.index((method, mode))], "as printed in Table 1"
+    return sum(rows) / len(rows), f"mean of Table 1 over these {len(tasks)}"
+
+
+def _paper_only_average(tasks: list[str], method: str, mode: str) -> dict | None:
+    paper, note = _paper_average(tasks, method, mode)
+    if paper is None:
+        return None
+    return {"rate": None, "low": None, "high": None, "interval": "not run", "tasks": 0, "paper": paper,
+            "paper_note": note}  # fmt: skip
 
 
 def _run_summary(r: dict, runs: list[dict]) -> dict:
@@ -191,7 +203,7 @@ def write_markdown(table: dict, path: Path, footer: str) -> None:
     cols = table["columns"]
     head = ["Task (paper → MetaWorld 3.1.1)"]
     for c in cols:
-        head += [f"{_label(c['method'], c['mode'])} — ours", "paper"]
+        head += [f"{_label(c['method'], c['mode'])} — ours" + ("" if c["runs"] else " (not run)"), "paper"]
     lines = [
         "# MetaWorld MT21: the paper's Table 1, reproduced",
         "",
@@ -216,16 +228,24 @@ def write_markdown(table: dict, path: Path, footer: str) -> None:
     avg_row = ["**Average**"]
     for c in cols:
         a = c["average"]
-        avg_row += [f"**{_fmt(a['rate'], a['low'], a['high'])}**" if a else "—", _fmt(a["paper"] if a else None)]
+        ours = f"**{_fmt(a['rate'], a['low'], a['high'])}**" if a and a["rate"] is not None else "—"
+        avg_row += [ours, _fmt(a["paper"] if a else None)]
     lines.append("| " + " | ".join(avg_row) + " |")
     lines += ["", "Average row: ours is the mean over the tasks of that column;"]
     for c in cols:
         a = c["average"]
-        if a:
+        if a and a["rate"] is not None:
             lines.append(
                 f"- {_label(c['method'], c['mode'])}: {a['tasks']} tasks, interval: {a['interval']}; "
                 f"paper: {a['paper_note']}."
             )
+    not_run = [_label(c["method"], c["mode"]) for c in cols if not c["runs"]]
+    if not_run:
+        lines.append(
+            f"- Not run: {', '.join(not_run)} (only the paper's figures are shown). The finetune columns need a "
+            "pretrained HPT trunk file: `modp-bench run --suite metaworld --method hpt|modp --init PATH "
+            "--freeze-trunk`."
+        )
     if len(table["tasks"]) == len(MT21):
         lines.append(
             "- The paper's printed averages (0.53 / 0.79 / 0.68 / 0.84) are shown as printed; the means of its rows "
@@ -279,8 +299,9 @@ def write_csv(table: dict, path: Path) -> None:
     for c in table["columns"]:
         for t in table["tasks"]:
             cell = c["cells"].get(t)
-            if cell is None:
-                continue
+            if cell is None:  # a column not run: the paper's figure only
+                cell = {"seeds": 0, "episodes": None, "successes": None, "rate": None, "low": None, "high": None}
+                cell["paper"] = paper_value(t, c["method"], c["mode"])
             rows.append(
                 {
                     "task": t,
@@ -304,7 +325,7 @@ def write_csv(table: dict, path: Path) -> None:
                     "paper_task": "Average",
                     "method": c["method"],
                     "mode": c["mode"],
-                    "seeds": len(c["seeds"]),
+                    "seeds": len(c["seeds"]) or None,
                     "episodes": None,
                     "successes": None,
                     "success_once": a["rate"],
@@ -428,14 +449,14 @@ def plot_loss_curves(runs: list[dict], path: Path) -> bool:
 
 
 def plot_success(table: dict, path: Path) -> None:
-    """Per-task success (ours with Wilson interval, paper as hollow markers), one bar group per task."""
+    """Per-task success of the columns that were run (ours with Wilson interval, the paper's as black ticks)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
-    tasks, cols = table["tasks"], table["columns"]
+    tasks, cols = table["tasks"], [c for c in table["columns"] if c["runs"]]
     x = np.arange(len(tasks))
     width = 0.8 / max(len(cols), 1)
     fig, ax = plt.subplots(figsize=(max(6.0, 0.6 * len(tasks) + 2), 4.5))
