@@ -201,3 +201,43 @@ def test_report_without_runs_is_an_error(tmp_path):
     )
     assert r.returncode == 2 and "--runs" in r.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_collect_resumes_after_a_kill(tmp_path):
+    from modp_bench.metaworld_suite.collect import collect_cmd, task_paths
+
+    d = tmp_path / "demos"
+    collect_cmd("door-open-v3", 1, 1, d)
+    done_mtime = task_paths(d, "door-open-v3")[1].stat().st_mtime_ns
+    # A kill during the next task leaves a temporary HDF5 and no JSON: that task is redone, the other skipped.
+    h5, js = task_paths(d, "hand-insert-v3")
+    h5.with_suffix(".h5.tmp").write_bytes(b"partial")
+    h5.write_bytes(b"renamed before the JSON was written")
+    summaries = collect_cmd("door-open-v3,hand-insert-v3", 1, 1, d)
+    assert [s["task"] for s in summaries] == ["hand-insert-v3"]
+    assert task_paths(d, "door-open-v3")[1].stat().st_mtime_ns == done_mtime
+    assert json.loads(js.read_text())["complete"] and not h5.with_suffix(".h5.tmp").exists()
+
+
+@pytest.mark.slow
+def test_run_killed_mid_training_resumes_to_the_same_metrics(tmp_path):
+    from modp_bench.metaworld_suite.collect import collect_cmd
+
+    demos = tmp_path / "demos"
+    collect_cmd(TWO, 2, 1, demos)
+    args = ["run", "--suite", "metaworld", "--method", "hpt", "--tasks", TWO, "--demos", str(demos), "--episodes", "1"]
+    args += ["--steps", "4", "--set", "train.log_every=1", "--set", "train.ckpt_every=1", "--set", "eval.max_steps=20"]
+    _runs_ok(cli(*args, "--out", str(tmp_path / "a"), cwd=tmp_path))
+    env = dict(os.environ, OMP_NUM_THREADS="1", MODP_BENCH_DIE_AT_STEP="2")
+    killed = subprocess.run(
+        [sys.executable, "-m", "modp_bench", *args, "--out", str(tmp_path / "b")],
+        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900,
+    )  # fmt: skip
+    assert killed.returncode != 0 and not (tmp_path / "b" / "scratch" / "hpt" / "seed0" / "metrics.json").exists()
+    _runs_ok(cli(*args, "--out", str(tmp_path / "b"), cwd=tmp_path))
+
+    def stable(root):
+        m = json.loads((root / "scratch" / "hpt" / "seed0" / "metrics.json").read_text())
+        return {k: v for k, v in m.items() if k not in ("timing", "provenance")}
+
+    assert stable(tmp_path / "a") == stable(tmp_path / "b")
