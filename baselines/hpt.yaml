@@ -7,17 +7,18 @@ train_on_test: false
 
 model_size: default
 model_sizes:
-  # CPU default (2-core machine): 4 blocks, 4 latent tokens per stem (HPT uses 16).
-  default: {d_model: 128, n_blocks: 4, n_heads: 8, n_latents: 4, n_input_tokens: 4, stem_hidden: 256,
+  # CPU default (2-core machine): d=64, 4 blocks, 4 latent tokens per stem (HPT-Small: d=128, 16, 16);
+  # measured trade-offs in docs/training.md.
+  default: {d_model: 64, n_blocks: 4, n_heads: 4, n_latents: 4, n_input_tokens: 4, stem_hidden: 256,
             head_hidden: 256, horizon: 8, dropout: 0.0, smooth_l1_beta: 0.05}
   # HPT-Small: d=128, 16 blocks, 8 heads (3.1M trunk parameters), 16 latents per stem.
   small: {d_model: 128, n_blocks: 16, n_heads: 8, n_latents: 16, n_input_tokens: 4, stem_hidden: 256,
           head_hidden: 256, horizon: 8, dropout: 0.0, smooth_l1_beta: 0.05}
 
 train:
-  steps: 1000
+  steps: 2500
   batch_size: 80          # split evenly over the training cells: 4 per cell with 20 cells
-  lr: 1.0e-3
+  lr: 2.0e-3
   lr_floor: 1.0e-5
   warmup_steps: 100
   weight_decay: 1.0e-4
