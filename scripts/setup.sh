@@ -11,7 +11,7 @@ TORCH_VERSION="${TORCH_VERSION:-2.13.0}"
 say() { printf '[setup] %s\n' "$*"; }
 
 # --- 1. Vulkan --------------------------------------------------------------------------------------
-have_vulkan_icd() { ls /usr/share/vulkan/icd.d/*.json /etc/vulkan/icd.d/*.json >/dev/null 2>&1; }
+have_vulkan_icd() { compgen -G '/usr/share/vulkan/icd.d/*.json' >/dev/null || compgen -G '/etc/vulkan/icd.d/*.json' >/dev/null; }
 mesa_major() { dpkg-query -W -f='${Version}' mesa-vulkan-drivers 2>/dev/null | sed -E 's/^([0-9]+:)?([0-9]+).*/\2/'; }
 need_mesa=0
 if ! have_vulkan_icd; then need_mesa=1; fi
