@@ -8,6 +8,7 @@ training cells of the canonical cross-domain split, the quick profile's batch); 
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -88,6 +89,7 @@ def bench_train(steps: int, out: Path, console: Console | None = None) -> Path:
     dims = _grid_dims(cells)
     per_cell = max(1, batch // len(cells))
     threads = torch.get_num_threads()
+    load = os.getloadavg()[0]
     device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
     rows = []
     for size, model in raw["model_sizes"].items():
@@ -120,7 +122,8 @@ def bench_train(steps: int, out: Path, console: Console | None = None) -> Path:
         "",
         f"Synthetic batches shaped like the grid: the {len(cells)} training cells of the canonical cross-domain "
         f"split, {per_cell} samples per cell (the quick profile's batch of {batch}), real per-cell dims; "
-        f"{steps} timed AdamW steps after 2 warm-up steps, on {device.type.upper()} ({threads} torch CPU thread(s)).",
+        f"{steps} timed AdamW steps after 2 warm-up steps, on {device.type.upper()} ({threads} torch CPU thread(s); "
+        f"load average {load:.1f} at the start: the machine may be shared).",
         "",
         "| size | d / blocks / heads / latents | params (trunk) | s/step | steps/s | samples/s |",
         "|---|---|---|---:|---:|---:|",
