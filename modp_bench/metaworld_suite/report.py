@@ -239,6 +239,15 @@ def write_markdown(table: dict, path: Path, footer: str) -> None:
                 f"- {_label(c['method'], c['mode'])}: {a['tasks']} tasks, interval: {a['interval']}; "
                 f"paper: {a['paper_note']}."
             )
+    steps = {(c["method"], c["mode"]): {r["total_steps"] for r in c["runs"]} for c in cols if c["runs"]}
+    for (method, mode), total in steps.items():
+        hpt = steps.get(("hpt", mode))
+        if method != "hpt" and hpt and total != hpt:
+            lines.append(
+                f"- **Unequal training:** {_label(method, mode)} weights saw {'/'.join(map(str, sorted(total)))} "
+                f"optimiser steps (its own plus its HPT π_base's), HPT {mode} {'/'.join(map(str, sorted(hpt)))}; "
+                "compare at equal steps before attributing a gap to the method (docs/metaworld.md)."
+            )
     not_run = [_label(c["method"], c["mode"]) for c in cols if not c["runs"]]
     if not_run:
         lines.append(
