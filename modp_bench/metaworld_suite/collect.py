@@ -22,11 +22,11 @@ import json
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from ..data.store import Episode
 from ..errors import BenchError
 from ..runtime import REPO_ROOT
 from ..seeds import MW_DEMO_SEED_START, MW_EVAL_SEED_START
@@ -135,21 +135,9 @@ def load_task_rollouts(demos_dir: Path, task: str, limit: int | None = None) -> 
     return out
 
 
-@dataclass
-class Episode:
-    """One demonstration with the fields of the trajectory store's ``Episode`` (docs/architecture.md):
-    ``agent_obs [T, 8]``, ``env_obs [T, 31]``, ``actions [T, 4]`` (obs aligned with actions), seed, success."""
-
-    agent_obs: np.ndarray
-    env_obs: np.ndarray
-    actions: np.ndarray
-    seed: int
-    success: bool
-
-
 def load_task_episodes(demos_dir: Path, task: str, limit: int | None = None) -> list[Episode]:
-    """A task's demonstrations as :class:`Episode` (the final observation dropped; agent/env split as
-    :func:`modp_bench.metaworld_suite.env.split_obs`)."""
+    """A task's demonstrations as the trajectory store's :class:`~modp_bench.data.store.Episode` (the final
+    observation dropped; agent/env split as :func:`modp_bench.metaworld_suite.env.split_obs`)."""
     episodes = []
     for r in load_task_rollouts(demos_dir, task, limit):
         agent_obs, env_obs = split_obs(r["obs"][:-1])
