@@ -164,3 +164,35 @@ def test_experts_command_resumes_from_its_partial_file(sim, tmp_path, monkeypatc
     assert stats[0].wall_per_episode_s == 123.0 and stats[1].wall_per_episode_s < 123.0
     assert "| a4:e4 | xarm6_robotiq |" in (tmp_path / "experts.md").read_text()
     assert not (tmp_path / PARTIAL).exists()
+
+
+@pytest.mark.sim
+@pytest.mark.parametrize("env_id", ["e1", "e4"])
+def test_a2_limits_bind_during_expert_episodes(sim, env_id: str) -> None:
+    """a2's narrowed joints reach their bounds in a drawer and a tabletop episode (docs/grid.md: an 85% symmetric
+    narrowing never did, which made a2's demos bitwise a1's), and a1's expert then moves differently."""
+    from modp_bench.experts import expert_for
+
+    limits = GRID.agents["a2"].joint_limits
+    qpos = {}
+    for agent in ("a1", "a2"):
+        env = sim.make_cell_env(GRID, agent, env_id)
+        try:
+            expert = expert_for(GRID, agent, env_id)
+            obs, _ = env.reset(seed=EVAL_SEED_START)
+            expert.reset(env, EVAL_SEED_START)
+            robot = env.unwrapped.agent.robot
+            names = [j.name for j in robot.get_active_joints()]
+            trace = []
+            for _ in range(30):
+                obs, *_ = env.step(expert.act(env, obs))
+                trace.append(robot.get_qpos()[0].cpu().numpy().copy())
+            qpos[agent] = (names, np.stack(trace))
+        finally:
+            env.close()
+    names, q2 = qpos["a2"]
+    touched = [
+        j for j, (lo, hi) in limits.items() if np.any(np.isclose(q2[:, names.index(j)], [[lo], [hi]], atol=0.02))
+    ]
+    assert touched, f"no narrowed joint of a2 reached its bound in {env_id}"
+    assert not np.allclose(qpos["a1"][1], q2, atol=1e-3)

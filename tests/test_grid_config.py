@@ -121,9 +121,11 @@ def test_variants_differ_materially(grid):
     joints = sorted({j for a in fetch for j in a.joint_limits if math.isfinite(stock[j][1] - stock[j][0])})
     total = {a.id: sum(width(a, j) for j in joints) for a in fetch}
     widest = max(fetch, key=lambda a: total[a.id])
-    narrowest = min(fetch, key=lambda a: total[a.id])
-    narrowed = [j for j in joints if width(narrowest, j) <= 0.8 * width(widest, j)]
-    assert len(narrowed) >= 3, narrowed
+    narrowed = {a.id: [j for j in joints if width(a, j) <= 0.8 * width(widest, j)] for a in fetch}
+    assert max(len(v) for v in narrowed.values()) >= 3, narrowed  # a3: 4 joints at 75 %
+    # and no two variants share their ranges (a2 is narrowed one-sided, a3 symmetrically: docs/grid.md)
+    bounds = {a.id: tuple(a.joint_limits.get(j, stock[j]) for j in joints) for a in fetch}
+    assert len(set(bounds.values())) == len(fetch), bounds
 
 
 def test_split_obs_contract():

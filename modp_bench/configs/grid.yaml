@@ -19,12 +19,13 @@ agents:
     base_uid: fetch
     family: fetch
     domain: fetch
-    description: Fetch, pan/shoulder-lift/elbow/wrist-flex narrowed to 85% of stock range
+    description: Fetch, shoulder-lift/elbow/wrist-flex narrowed one-sided (71%/84%/46% of stock range)
+    # Chosen so that the limits bind in every env (a1's expert motion crosses them; an 85% symmetric narrowing
+    # never did, and a2's demos were bitwise a1's) while the expert keeps >= 90% (docs/grid.md).
     joint_limits:
-      shoulder_pan_joint: [-1.3648, 1.3648]
-      shoulder_lift_joint: [-1.0162, 1.3132]
-      elbow_flex_joint: [-1.9134, 1.9134]
-      wrist_flex_joint: [-1.836, 1.836]
+      shoulder_lift_joint: [-0.90, 1.05]
+      elbow_flex_joint: [-2.251, 1.55]
+      wrist_flex_joint: [-1.05, 0.95]
   a3:
     robot_uid: fetch_a3
     base_uid: fetch

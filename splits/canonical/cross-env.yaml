@@ -5,7 +5,7 @@
 protocol: canonical
 group: cross-env
 seed: 0
-grid_hash: 80f956893ae5
+grid_hash: 8f9787d30f23
 test:
 - [a1, e5]
 - [a2, e4]

@@ -5,7 +5,7 @@
 protocol: paper
 group: in-domain
 seed: null
-grid_hash: 80f956893ae5
+grid_hash: 8f9787d30f23
 test:
 - [a2, e1]
 - [a3, e3]
