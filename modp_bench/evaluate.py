@@ -62,6 +62,8 @@ class PolicyActor:
         agent: str,
         env: str,
         device: str | torch.device = "cpu",
+        record: list | None = None,
+        record_cap: int = 2000,
     ) -> None:
         from .grid.make import split_obs
 
@@ -72,6 +74,8 @@ class PolicyActor:
         self.na = normalizers.agent_obs[agent]
         self.ne = normalizers.env_obs[env]
         self.nact = normalizers.actions[agent]
+        # (agent, env, agent_obs, env_obs) of the normalised inputs, for MoDP's prototype diagnostics
+        self.record, self.record_left = record, record_cap
 
     def reset(self, env: Any, seed: int) -> None:
         space = env.action_space
@@ -87,6 +91,9 @@ class PolicyActor:
         parts = [self.split_obs(o) for o in observations]
         a = self.na.normalize(torch.from_numpy(np.stack([p[0] for p in parts])).to(self.device))
         e = self.ne.normalize(torch.from_numpy(np.stack([p[1] for p in parts])).to(self.device))
+        if self.record is not None and self.record_left > 0:
+            self.record.append((self.agent, self.env, a[: self.record_left].cpu(), e[: self.record_left].cpu()))
+            self.record_left -= min(self.record_left, a.shape[0])
         chunk = self.policy(a, e, self.agent, self.env)  # [B, H, A] normalised
         actions = self.nact.denormalize(chunk[:, 0].float().cpu()).numpy()
         return list(np.clip(actions, self.low, self.high).astype(np.float32))

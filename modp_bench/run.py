@@ -189,12 +189,15 @@ def load_pretrained_trunk(policy: torch.nn.Module, path: Path, console: Console)
     console.print(f"--init: loaded {len(own)} trunk tensors from {path}{note}")
 
 
-def policy_actor_factory(policy: torch.nn.Module, normalizers: Normalizers, device: torch.device):
+def policy_actor_factory(
+    policy: torch.nn.Module, normalizers: Normalizers, device: torch.device, record: list | None = None
+):
+    """Actors for :func:`evaluate`; with ``record``, each appends the normalised inputs it sees (capped)."""
     from .evaluate import PolicyActor
 
     def make(agent: str, env: str):
         try:
-            return PolicyActor(policy, normalizers, agent, env, device)
+            return PolicyActor(policy, normalizers, agent, env, device, record=record)
         except KeyError as exc:
             raise BenchError(str(exc.args[0]), None, f"cell {cell_key(agent, env)}") from None
 
@@ -309,6 +312,7 @@ def run_cmd(
         console.print(f"[yellow]split warning:[/] {w}")
 
     policy_kind = cfg["policy"]
+    record: list | None = None
     train_info: dict[str, Any] = {"train_s": 0.0, "samples_per_s": 0.0, "final": {}, "resumed_from": None}
     if policy_kind == "expert":
         make_actor = expert_actor_factory(grid)
@@ -325,7 +329,8 @@ def run_cmd(
         policy, normalizers, train_info = _train_policy(
             cfg, method_file, split, grid, demos, run_dir, dev, init, freeze_trunk, out, console, progress, base_args
         )
-        make_actor = policy_actor_factory(policy, normalizers, dev)
+        record = [] if hasattr(policy, "diagnostics") else None
+        make_actor = policy_actor_factory(policy, normalizers, dev, record)
         train_steps = int(cfg["train"]["steps"])
 
     from .evaluate import evaluate, results_table
@@ -343,9 +348,20 @@ def run_cmd(
         console=console,
     )
     metrics = _metrics(cfg, split, grid, profile, train_steps, cells, train_info, eval_s)
+    if record:
+        metrics["diagnostics"] = _prototype_diagnostics(policy, record)
     tmp = run_dir / (METRICS + ".tmp")
     tmp.write_text(json.dumps(metrics, indent=1) + "\n")
     os.replace(tmp, run_dir / METRICS)
+    if "diagnostics" in metrics:
+        from .diagnostics import heatmap_from_metrics
+
+        png = heatmap_from_metrics(run_dir / METRICS)
+        d = metrics["diagnostics"]
+        console.print(
+            f"prototypes over {d['samples']} evaluation inputs ({', '.join(d['cells'])}): agent NMI "
+            f"{d['agent_purity']['nmi']:.2f}, env NMI {d['env_purity']['nmi']:.2f}; heatmap {png}"
+        )
     console.print(results_table(f"{method} - {protocol}/{group} - seed {seed}", metrics["cells"]))
     console.print(
         f"train {train_info['train_s']:.0f} s ({train_info['samples_per_s']:.0f} samples/s), eval {eval_s:.0f} s; "
@@ -425,6 +441,9 @@ def _train_policy(
                 p.requires_grad_(False)
     else:
         policy = _modp_from_base(base, cfg, method_file)
+        if freeze_trunk:  # the paper's "finetune" column: π_base's trunk weights fixed; masks still follow Eq. 12
+            for p in policy.base.trunk.parameters():
+                p.requires_grad_(False)
     n_params = sum(p.numel() for p in policy.parameters())
     console.print(
         f"{len(dataset.cells)} training cells, {sum(dataset.n_samples().values())} samples, "
@@ -502,6 +521,25 @@ def _modp_from_base(base: torch.nn.Module, cfg: dict[str, Any], method_file: Pat
     except ImportError as exc:
         raise BenchError(f"MoDP is not available in this checkout ({exc})", None, "--method") from None
     return MoDPPolicy.from_base(base, cfg.get("modp") or {}, source=str(method_file))
+
+
+def _prototype_diagnostics(policy: torch.nn.Module, record: list) -> dict[str, Any]:
+    """``policy.diagnostics`` over the inputs recorded during evaluation, in batches of one cell each.
+
+    Cells whose evaluation was resumed from ``eval_partial.json`` were not rerun and so contribute nothing;
+    ``cells`` lists those that did."""
+    by_cell: dict[tuple[str, str], list] = {}
+    for agent, env, a, e in record:
+        by_cell.setdefault((agent, env), []).append((a, e))
+    batches = [
+        (agent, env, torch.cat([a for a, _ in parts]), torch.cat([e for _, e in parts]))
+        for (agent, env), parts in sorted(by_cell.items())
+    ]
+    with torch.inference_mode():
+        diag = policy.diagnostics(batches)
+    diag["cells"] = [cell_key(agent, env) for agent, env in sorted(by_cell)]
+    diag["source"] = "evaluation inputs of the held-out cells (first 2000 per cell)"
+    return diag
 
 
 def _metrics(

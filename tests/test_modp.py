@@ -554,6 +554,10 @@ def test_tiny_end_to_end_modp_run_and_resume(tmp_path) -> None:
     assert cfg["modp"]["num_prototypes"] == 2 and cfg["modp"]["mask_update_every"] == 2
     log = (runs / "modp" / "seed0" / "train_log.csv").read_text().splitlines()
     assert {"aepd_loss", "route_mass", "mask_keep"} <= set(log[0].split(","))
+    diag = m["diagnostics"]  # prototype weights over the evaluation inputs, and their heatmap
+    assert diag["cells"] == ["a5:e5"] and list(diag["agent_weights"]) == ["a5"] and diag["samples"] > 0
+    assert abs(sum(diag["agent_weights"]["a5"]) - 1.0) < 1e-4 and len(diag["env_weights"]["e5"]) == 2
+    assert (runs / "modp" / "seed0" / "prototypes.png").stat().st_size > 1000
 
     # killed after step 5 (last checkpoint: step 3, mid Eq.-12 window), rerun: the same metrics
     shutil.copytree(runs / "hpt", out_b / "canonical" / "cross-domain" / "hpt")
