@@ -229,6 +229,24 @@ def needs_hpt(method: str) -> bool:
     return method == "modp" or method.startswith("modp-")
 
 
+def stale_reason(spec: RunSpec, metrics: Mapping[str, Any], splits_dir: Path = Path("splits")) -> str | None:
+    """Why a complete run no longer matches the packaged grid / the current split file (None: it does, or the
+    split cannot be loaded here, e.g. another suite)."""
+    try:
+        from .grid.config import load_grid
+        from .splits import load_split, split_path
+
+        grid = load_grid()
+        split = load_split(split_path(splits_dir, spec.protocol, spec.group), grid)
+    except (BenchError, OSError):
+        return None
+    if metrics.get("grid_hash") not in (None, grid.hash()):
+        return f"grid hash {metrics['grid_hash']} != {grid.hash()}"
+    if metrics.get("split_hash") not in (None, split.split_hash()):
+        return f"split hash {metrics['split_hash']} != {split.split_hash()}"
+    return None
+
+
 def plan(
     protocol: str,
     groups: Sequence[str],
@@ -259,6 +277,10 @@ def plan(
                     if eps and eps != {episodes}:
                         diffs.append(f"episodes {sorted(eps)}")
                     job.message = "complete already" + (f" ({', '.join(diffs)} != requested)" if diffs else "")
+                    stale = stale_reason(spec, m)
+                    if stale:  # never skip (and so later report) a run of another grid or split as if current
+                        job.status = "failed"
+                        job.message = f"stale run ({stale}): delete {spec.run_dir} to rerun it"
                 if method == "hpt":
                     hpt_job = job
                 elif needs_hpt(method) and hpt_job is not None and hpt_job.status != "skipped":

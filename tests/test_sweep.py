@@ -46,9 +46,13 @@ FAKE_RUN = textwrap.dedent(
     d = Path(a.out) / a.protocol / a.group / a.method / f"seed{a.seed}"
     d.mkdir(parents=True, exist_ok=True)
     k = (a.seed + len(a.method)) % (a.episodes + 1)
+    from modp_bench.grid.config import load_grid
+    from modp_bench.splits import load_split, split_path
+    grid = load_grid()  # the real hashes, as a real run records them (the sweep skips only current runs)
+    split = load_split(split_path(Path("splits"), a.protocol, a.group), grid)
     metrics = {
         "suite": "grid", "method": a.method, "group": a.group, "protocol": a.protocol, "seed": a.seed,
-        "grid_hash": "g", "split_hash": "s", "profile": a.profile, "train_steps": 1,
+        "grid_hash": grid.hash(), "split_hash": split.split_hash(), "profile": a.profile, "train_steps": 1,
         "cells": {"a4:e4": {"episodes": a.episodes, "successes_once": k, "successes_at_end": k,
                             "success_once": k / a.episodes, "success_at_end": k / a.episodes}},
         "timing": {"train_s": 0.0, "eval_s": 0.0, "samples_per_s": 0.0},
@@ -284,3 +288,18 @@ def test_ray_backend_without_a_cluster(tmp_path: Path, monkeypatch):
     with pytest.raises(BenchError, match="cannot connect to a Ray cluster at 'auto'") as err:
         sweep(tmp_path / "runs", builder(tmp_path / "none.py"), backend="ray", methods="hpt", seeds="0")
     assert err.value.field == "--address"
+
+
+def test_plan_never_skips_a_complete_run_of_another_grid(tmp_path: Path, monkeypatch):
+    from modp_bench.runtime import REPO_ROOT
+
+    monkeypatch.chdir(REPO_ROOT)  # the split files the runs would use
+    out = tmp_path / "runs"
+    stale = out / "canonical" / "cross-domain" / "hpt" / "seed0"
+    stale.mkdir(parents=True)
+    (stale / "metrics.json").write_text(json.dumps({"complete": True, "profile": "quick", "grid_hash": "0" * 12}))
+    jobs = sw.plan("canonical", ["cross-domain"], ["hpt"], [0, 1], "quick", 30, out, {}, sw.run_argv)
+    assert (
+        jobs[0].status == "failed" and f"grid hash {'0' * 12} != " in jobs[0].message and str(stale) in jobs[0].message
+    )
+    assert jobs[1].status == "queued"
