@@ -31,12 +31,13 @@ agents:
     base_uid: fetch
     family: fetch
     domain: fetch
-    description: Fetch, pan/shoulder-lift/elbow/wrist-flex narrowed to 75% of stock range
+    description: Fetch, pan/shoulder-lift/elbow narrowed to 75% of stock range, wrist-flex to [-1.20, 0.90] (49%)
+    # 75% symmetric on all four bound only in PushCube; the tighter wrist makes it bind in every env (docs/grid.md).
     joint_limits:
       shoulder_pan_joint: [-1.2042, 1.2042]
       shoulder_lift_joint: [-0.8786, 1.1756]
       elbow_flex_joint: [-1.6883, 1.6883]
-      wrist_flex_joint: [-1.62, 1.62]
+      wrist_flex_joint: [-1.20, 0.90]
   a4:
     robot_uid: xarm6_robotiq
     family: xarm6

@@ -5,7 +5,7 @@
 protocol: canonical
 group: cross-domain
 seed: 0
-grid_hash: 8f9787d30f23
+grid_hash: 13d8f9062d5a
 test:
 - [a4, e4]
 - [a4, e5]

@@ -5,7 +5,7 @@
 protocol: paper
 group: cross-domain
 seed: null
-grid_hash: 8f9787d30f23
+grid_hash: 13d8f9062d5a
 test:
 - [a3, e3]
 - [a3, e5]
