@@ -31,13 +31,14 @@ agents:
     base_uid: fetch
     family: fetch
     domain: fetch
-    description: Fetch, pan/shoulder-lift/elbow narrowed to 75% of stock range, wrist-flex to [-1.20, 0.90] (49%)
-    # 75% symmetric on all four bound only in PushCube; the tighter wrist makes it bind in every env (docs/grid.md).
+    description: Fetch, pan/elbow narrowed to 75% of stock range, shoulder-lift to 72%, wrist-flex to 46%
+    # 75% of all four ranges bound only in PushCube (a3's demos were a1's elsewhere); the tighter shoulder-lift
+    # top and wrist make it bind in the drawers and PlaceSphere too (docs/grid.md).
     joint_limits:
       shoulder_pan_joint: [-1.2042, 1.2042]
-      shoulder_lift_joint: [-0.8786, 1.1756]
+      shoulder_lift_joint: [-0.8786, 1.10]
       elbow_flex_joint: [-1.6883, 1.6883]
-      wrist_flex_joint: [-1.20, 0.90]
+      wrist_flex_joint: [-1.10, 0.90]
   a4:
     robot_uid: xarm6_robotiq
     family: xarm6

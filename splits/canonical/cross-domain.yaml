@@ -5,7 +5,7 @@
 protocol: canonical
 group: cross-domain
 seed: 0
-grid_hash: 13d8f9062d5a
+grid_hash: 8e76ff326d21
 test:
 - [a4, e4]
 - [a4, e5]

@@ -5,7 +5,7 @@
 protocol: canonical
 group: cross-env
 seed: 0
-grid_hash: 13d8f9062d5a
+grid_hash: 8e76ff326d21
 test:
 - [a1, e5]
 - [a2, e4]

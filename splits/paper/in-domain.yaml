@@ -5,7 +5,7 @@
 protocol: paper
 group: in-domain
 seed: null
-grid_hash: 13d8f9062d5a
+grid_hash: 8e76ff326d21
 test:
 - [a2, e1]
 - [a3, e3]
