@@ -3,7 +3,8 @@
 ``train``: optimiser steps/s of the HPT policy for each model size of ``baselines/hpt.yaml`` on synthetic
 batches shaped like the grid (the real per-cell dims from :func:`~modp_bench.grid.make.cell_dims`, the
 training cells of the canonical cross-domain split, the quick profile's batch); writes
-``results/bench_train.md``. ``modp``: MoDP's routing costs (:mod:`modp_bench.benchmarks_modp`).
+``results/bench_train.md``. ``modp``: MoDP's routing costs (:mod:`modp_bench.benchmarks_modp`). ``routing``: a
+trained MoDP run evaluated with its top-k routing and with the exact mixture (:mod:`modp_bench.benchmarks_routing`).
 """
 
 from __future__ import annotations
@@ -20,7 +21,21 @@ from . import provenance
 from .errors import BenchError
 
 
-def bench_cmd(what: str, steps: int, out: Path) -> None:
+def bench_cmd(
+    what: str,
+    steps: int,
+    out: Path,
+    run: Path | None = None,
+    episodes: int = 30,
+    grid_path: Path | None = None,
+) -> None:
+    if what == "routing":
+        from .benchmarks_routing import bench_routing
+
+        if run is None:
+            raise BenchError("the routing bench needs a MoDP run folder", None, "--run")
+        bench_routing(Path(run), episodes, Path(out), grid_path=grid_path)
+        return
     if steps <= 0:
         raise BenchError("must be positive", None, "--steps")
     if what == "train":
@@ -30,7 +45,7 @@ def bench_cmd(what: str, steps: int, out: Path) -> None:
 
         bench_modp(steps, Path(out))
     else:
-        raise BenchError(f"unknown benchmark {what!r} (known: train, modp)", None, "what")
+        raise BenchError(f"unknown benchmark {what!r} (known: train, modp, routing)", None, "what")
 
 
 def _grid_dims(cells: list[tuple[str, str]]) -> tuple[dict, dict, dict]:

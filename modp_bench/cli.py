@@ -235,14 +235,20 @@ def report(
 
 @command()
 def bench(
-    what: str = typer.Argument("train", help="train (steps/s per model size) | modp (MoDP step-cost bars)"),
+    what: str = typer.Argument(
+        "train",
+        help="train (steps/s per model size) | modp (MoDP step-cost bars) | routing (top-k vs exact, --run)",
+    ),
     steps: int = typer.Option(20, "--steps"),
     out: Path = typer.Option(Path("results"), "--out"),
+    run: Path | None = typer.Option(None, "--run", help="routing: a finished MoDP run folder (read only)."),
+    episodes: int = typer.Option(30, "--episodes", help="routing: evaluation episodes per held-out cell and mode."),
+    grid: Path | None = GRID_OPT,
 ) -> None:
-    """Micro-benchmarks (not tests): training steps/s per model size, MoDP routing costs."""
+    """Micro-benchmarks (not tests): training steps/s per model size, MoDP routing costs, top-k vs exact."""
     from .benchmarks import bench_cmd
 
-    bench_cmd(what=what, steps=steps, out=out)
+    bench_cmd(what=what, steps=steps, out=out, run=run, episodes=episodes, grid_path=grid)
 
 
 def main() -> None:  # pragma: no cover - console entry for `python -m modp_bench`
