@@ -1,4 +1,5 @@
-"""Shared fixtures (keep this small): the packaged grid and a writer for edited copies of it."""
+"""Shared fixtures (keep this small): the packaged grid, a writer for edited copies of it, and a 2x2 sub-grid with
+a split for end-to-end runs. Plain helper functions are in tests/helpers.py."""
 
 from __future__ import annotations
 
@@ -39,3 +40,27 @@ def write_grid(tmp_path: Path) -> Callable[[Callable[[dict], Any] | None], Path]
         return path
 
     return write
+
+
+@pytest.fixture
+def tiny(tmp_path: Path) -> dict[str, Path]:
+    """A 2x2 grid (xarm6, panda x PushCube, PlaceSphere) and a canonical cross-domain split holding out a5:e5
+    (Definition 1 holds); ``demos`` and ``out`` are where the test's demonstrations and runs go."""
+    from modp_bench.grid.config import DEFAULT_GRID, load_grid
+
+    raw = yaml.safe_load(DEFAULT_GRID.read_text())
+    raw["agents"] = {k: v for k, v in raw["agents"].items() if k in ("a4", "a5")}
+    raw["envs"] = {k: v for k, v in raw["envs"].items() if k in ("e4", "e5")}
+    grid_path = tmp_path / "grid.yaml"
+    grid_path.write_text(yaml.safe_dump(raw, sort_keys=False))
+    split = {
+        "protocol": "canonical",
+        "group": "cross-domain",
+        "seed": 0,
+        "grid_hash": load_grid(grid_path).hash(),
+        "test": [["a5", "e5"]],
+        "train": [["a4", "e4"], ["a4", "e5"], ["a5", "e4"]],
+    }
+    (tmp_path / "splits" / "canonical").mkdir(parents=True)
+    (tmp_path / "splits" / "canonical" / "cross-domain.yaml").write_text(yaml.safe_dump(split))
+    return {"grid": grid_path, "splits": tmp_path / "splits", "demos": tmp_path / "demos", "out": tmp_path / "runs"}

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 import torch
+from helpers import TINY_TRAIN, collect_tiny, run_args, run_cli, stable
 
 from modp_bench.data.dataset import ChunkDataset
 from modp_bench.diagnostics import nmi, prototype_diagnostics, purity, write_heatmap
@@ -483,14 +484,7 @@ def test_policy_diagnostics_method() -> None:
 
 # -- end to end through the CLI (simulator) -----------------------------------------------------------------
 E2E_TINY = [
-    "--steps", "6",
-    "--episodes", "2",
-    "--set", "train.batch_size=12",
-    "--set", "train.warmup_steps=2",
-    "--set", "train.log_every=2",
-    "--set", "train.val_every=2",
-    "--set", "train.ckpt_every=3",
-    "--set", "data.val_episodes=1",
+    *TINY_TRAIN,
     "--set", "modp.num_prototypes=2",
     "--set", "modp.aepd_warmup_steps=5",
     "--set", "modp.sensitivity_batches=1",
@@ -499,24 +493,9 @@ E2E_TINY = [
 ]  # fmt: skip
 
 
-def _cli(args: list[str], die_at: int | None = None):
-    import os
-    import subprocess
-    import sys
-
-    from modp_bench.train import DIE_ENV
-
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    env.pop(DIE_ENV, None)
-    if die_at is not None:
-        env[DIE_ENV] = str(die_at)
-    cmd = [sys.executable, "-c", "from modp_bench.cli import app; app()", *args]
-    return subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
-
-
 @pytest.mark.sim
 @pytest.mark.slow
-def test_tiny_end_to_end_modp_run_and_resume(tmp_path) -> None:
+def test_tiny_end_to_end_modp_run_and_resume(tiny, tmp_path) -> None:
     """`run --method modp` on a 2x2 sub-grid: trains its HPT base first, then MoDP; killed and resumed = same."""
     import json
     import shutil
@@ -524,27 +503,13 @@ def test_tiny_end_to_end_modp_run_and_resume(tmp_path) -> None:
 
     import yaml
 
-    from modp_bench.grid.config import DEFAULT_GRID, load_grid
-
-    raw = yaml.safe_load(DEFAULT_GRID.read_text())
-    raw["agents"] = {k: v for k, v in raw["agents"].items() if k in ("a4", "a5")}
-    raw["envs"] = {k: v for k, v in raw["envs"].items() if k in ("e4", "e5")}
-    grid = tmp_path / "grid.yaml"
-    grid.write_text(yaml.safe_dump(raw, sort_keys=False))
-    split = {"protocol": "canonical", "group": "cross-domain", "seed": 0, "grid_hash": load_grid(grid).hash(),
-             "test": [["a5", "e5"]], "train": [["a4", "e4"], ["a4", "e5"], ["a5", "e4"]]}  # fmt: skip
-    (tmp_path / "splits" / "canonical").mkdir(parents=True)
-    (tmp_path / "splits" / "canonical" / "cross-domain.yaml").write_text(yaml.safe_dump(split))
-    demos, out_a, out_b = tmp_path / "demos", tmp_path / "runs_a", tmp_path / "runs_b"
-    r = _cli(["collect", "--cells", "a4:e4,a4:e5,a5:e4", "--episodes", "2", "--out", str(demos), "--grid", str(grid)])
-    assert r.returncode == 0, r.stderr[-2000:]
+    out_a, out_b = tmp_path / "runs_a", tmp_path / "runs_b"
+    collect_tiny(tiny, "a4:e4,a4:e5,a5:e4")
 
     def args(out) -> list[str]:
-        return ["run", "--method", "modp", "--group", "cross-domain", "--grid", str(grid),
-                "--splits", str(tmp_path / "splits"), "--demos", str(demos), "--out", str(out), "--device", "cpu",
-                *E2E_TINY]  # fmt: skip
+        return [*run_args(tiny, "modp", out=out), *E2E_TINY]
 
-    a = _cli(args(out_a))
+    a = run_cli(*args(out_a))
     assert a.returncode == 0, a.stderr[-3000:]
     runs = out_a / "canonical" / "cross-domain"
     assert (runs / "hpt" / "seed0" / "metrics.json").exists()  # π_base was trained first
@@ -561,14 +526,10 @@ def test_tiny_end_to_end_modp_run_and_resume(tmp_path) -> None:
 
     # killed after step 5 (last checkpoint: step 3, mid Eq.-12 window), rerun: the same metrics
     shutil.copytree(runs / "hpt", out_b / "canonical" / "cross-domain" / "hpt")
-    killed = _cli(args(out_b), die_at=5)
+    killed = run_cli(*args(out_b), die_at=5)
     assert killed.returncode == -signal.SIGKILL
-    resumed = _cli(args(out_b))
+    resumed = run_cli(*args(out_b))
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert "resumed from step 3" in resumed.stdout
     mb = json.loads((out_b / "canonical" / "cross-domain" / "modp" / "seed0" / "metrics.json").read_text())
-
-    def comparable(x: dict) -> dict:
-        return {k: v for k, v in x.items() if k not in ("timing", "provenance")}
-
-    assert comparable(mb) == comparable(m)
+    assert stable(mb) == stable(m)

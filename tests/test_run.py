@@ -5,63 +5,20 @@ test, its resumption after a SIGKILL, and the expert through the same harness.""
 from __future__ import annotations
 
 import json
-import os
 import signal
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import yaml
+from helpers import TINY_TRAIN, collect_tiny, run_args, run_cli, stable
 from typer.testing import CliRunner
 
 from modp_bench.cli import app
 from modp_bench.errors import BenchError
-from modp_bench.grid.config import DEFAULT_GRID, load_grid
+from modp_bench.grid.config import load_grid
 from modp_bench.methods import resolve_method
-from modp_bench.train import DIE_ENV
 
-TRAIN = [["a4", "e4"], ["a4", "e5"], ["a5", "e4"]]
-TEST = [["a5", "e5"]]
-TINY = [
-    "--steps", "6",
-    "--episodes", "2",
-    "--set", "train.batch_size=12",
-    "--set", "train.warmup_steps=2",
-    "--set", "train.log_every=2",
-    "--set", "train.val_every=2",
-    "--set", "train.ckpt_every=3",
-    "--set", "data.val_episodes=1",
-    "--set", "eval.parallel_envs=2",
-]  # fmt: skip
-
-
-@pytest.fixture()
-def tiny(tmp_path: Path) -> dict[str, Path]:
-    """A 2x2 grid (xarm6, panda x PushCube, PlaceSphere) and a split holding out a5:e5 (Definition 1 holds)."""
-    raw = yaml.safe_load(DEFAULT_GRID.read_text())
-    raw["agents"] = {k: v for k, v in raw["agents"].items() if k in ("a4", "a5")}
-    raw["envs"] = {k: v for k, v in raw["envs"].items() if k in ("e4", "e5")}
-    grid_path = tmp_path / "grid.yaml"
-    grid_path.write_text(yaml.safe_dump(raw, sort_keys=False))
-    split = {
-        "protocol": "canonical",
-        "group": "cross-domain",
-        "seed": 0,
-        "grid_hash": load_grid(grid_path).hash(),
-        "test": TEST,
-        "train": TRAIN,
-    }
-    (tmp_path / "splits" / "canonical").mkdir(parents=True)
-    (tmp_path / "splits" / "canonical" / "cross-domain.yaml").write_text(yaml.safe_dump(split))
-    return {"grid": grid_path, "splits": tmp_path / "splits", "demos": tmp_path / "demos", "out": tmp_path / "runs"}
-
-
-def _args(t: dict[str, Path], method: str = "hpt") -> list[str]:
-    return [
-        "run", "--method", method, "--group", "cross-domain", "--grid", str(t["grid"]), "--splits", str(t["splits"]),
-        "--demos", str(t["demos"]), "--out", str(t["out"]), "--device", "cpu",
-    ]  # fmt: skip
+TINY = [*TINY_TRAIN, "--set", "eval.parallel_envs=2"]  # the tiny run, two episodes stepped in lockstep
 
 
 def _invoke(args: list[str]):
@@ -70,21 +27,21 @@ def _invoke(args: list[str]):
 
 # -- bad inputs (no simulator) ----------------------------------------------------------------------------------
 def test_unknown_method_lists_known_methods(tiny) -> None:
-    r = _invoke([*_args(tiny, "nope")])
+    r = _invoke([*run_args(tiny, "nope")])
     assert r.exit_code == 2
     assert "unknown method 'nope'" in r.output and "hpt" in r.output and "oracle" in r.output
     assert not tiny["out"].exists()
 
 
 def test_unknown_group_exits_2(tiny) -> None:
-    args = _args(tiny)
+    args = run_args(tiny)
     args[args.index("--group") + 1] = "sideways"
     r = _invoke(args)
     assert r.exit_code == 2 and "unknown group 'sideways'" in r.output
 
 
 def test_missing_demos_name_the_collect_command_and_write_nothing(tiny) -> None:
-    r = _invoke([*_args(tiny), *TINY])
+    r = _invoke([*run_args(tiny), *TINY])
     assert r.exit_code == 2
     assert f"modp-bench collect --cells a4:e4,a4:e5,a5:e4 --out {tiny['demos']}" in " ".join(r.output.split())
     assert not tiny["out"].exists()
@@ -98,7 +55,7 @@ def test_bad_overrides_exit_2(tiny) -> None:
         (["--profile", "turbo"], "unknown profile 'turbo'"),
         (["--device", "tpu"], "unknown device"),
     ]:
-        r = _invoke([*_args(tiny), *bad])
+        r = _invoke([*run_args(tiny), *bad])
         assert r.exit_code == 2, bad
         assert msg in " ".join(r.output.split()), (bad, r.output)
 
@@ -124,31 +81,13 @@ def test_method_resolution_profiles_and_overrides() -> None:
 
 
 # -- end to end (simulator) -------------------------------------------------------------------------------------
-def _cli(args: list[str], die_at: int | None = None) -> subprocess.CompletedProcess:
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    env.pop(DIE_ENV, None)
-    if die_at is not None:
-        env[DIE_ENV] = str(die_at)
-    cmd = [sys.executable, "-c", "from modp_bench.cli import app; app()", *args]
-    return subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
-
-
-def _collect(t: dict[str, Path], cells: str) -> None:
-    r = _cli(["collect", "--cells", cells, "--episodes", "2", "--out", str(t["demos"]), "--grid", str(t["grid"])])
-    assert r.returncode == 0, r.stderr[-2000:]
-
-
-def _comparable(m: dict) -> dict:
-    return {k: v for k, v in m.items() if k not in ("timing", "provenance")}
-
-
 @pytest.mark.sim
 @pytest.mark.slow
 def test_tiny_end_to_end_run_resume_and_expert(tiny, tmp_path: Path) -> None:
-    _collect(tiny, "a4:e4,a4:e5,a5:e4")
+    collect_tiny(tiny, "a4:e4,a4:e5,a5:e4")
 
     # A: uninterrupted
-    a = _cli([*_args(tiny), *TINY])
+    a = run_cli(*run_args(tiny), *TINY)
     assert a.returncode == 0, a.stderr[-3000:]
     run_a = tiny["out"] / "canonical" / "cross-domain" / "hpt" / "seed0"
     m = json.loads((run_a / "metrics.json").read_text())
@@ -168,29 +107,28 @@ def test_tiny_end_to_end_run_resume_and_expert(tiny, tmp_path: Path) -> None:
     assert "a5:e5" in a.stdout  # the per-cell table
 
     # a complete run is reported and skipped; a different config in the same folder is refused
-    again = _cli([*_args(tiny), *TINY])
+    again = run_cli(*run_args(tiny), *TINY)
     assert again.returncode == 0 and "already complete" in again.stdout
-    clash = _cli([*_args(tiny), *TINY[:-2]])  # parallel_envs differs
+    clash = run_cli(*run_args(tiny), *TINY[:-2])  # parallel_envs differs
     assert clash.returncode == 2 and "different config" in clash.stderr
     assert json.loads((run_a / "metrics.json").read_text()) == m
 
     # B: killed (SIGKILL) after step 5 -- the last checkpoint is step 3 -- then rerun
     out_b = tmp_path / "runs_b"
-    args_b = [*_args(tiny), *TINY]
-    args_b[args_b.index("--out") + 1] = str(out_b)
-    killed = _cli(args_b, die_at=5)
+    args_b = [*run_args(tiny, out=out_b), *TINY]
+    killed = run_cli(*args_b, die_at=5)
     assert killed.returncode == -signal.SIGKILL
     run_b = out_b / "canonical" / "cross-domain" / "hpt" / "seed0"
     assert not (run_b / "metrics.json").exists()
-    resumed = _cli(args_b)
+    resumed = run_cli(*args_b)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert "resumed from step 3" in resumed.stdout
     mb = json.loads((run_b / "metrics.json").read_text())
-    assert _comparable(mb) == _comparable(m)  # success figures and final losses exactly
+    assert stable(mb) == stable(m)  # success figures and final losses exactly
     assert mb["timing"]["resumed_from_step"] == 3
 
     # the scripted expert through the same evaluation code
-    e = _cli([*_args(tiny, "expert"), "--episodes", "2"])
+    e = run_cli(*run_args(tiny, "expert"), "--episodes", "2")
     assert e.returncode == 0, e.stderr[-3000:]
     me = json.loads((tiny["out"] / "canonical" / "cross-domain" / "expert" / "seed0" / "metrics.json").read_text())
     assert me["train_steps"] == 0 and me["cells"]["a5:e5"]["successes_once"] == 2

@@ -1,0 +1,58 @@
+"""Plain helpers shared by the test files (fixtures live in conftest.py): the real CLI in a fresh interpreter, the
+options of a tiny training run and the command lines on the ``tiny`` sub-grid."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from modp_bench.train import DIE_ENV
+
+#: ``modp-bench run`` options for a tiny run: six optimiser steps (checkpoints at steps 3 and 6) on small batches,
+#: one validation episode per cell, two evaluation episodes.
+TINY_TRAIN = [
+    "--steps", "6",
+    "--episodes", "2",
+    "--set", "train.batch_size=12",
+    "--set", "train.warmup_steps=2",
+    "--set", "train.log_every=2",
+    "--set", "train.val_every=2",
+    "--set", "train.ckpt_every=3",
+    "--set", "data.val_episodes=1",
+]  # fmt: skip
+
+
+def run_cli(*args: str, die_at: int | None = None, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    """``modp-bench ARGS`` as ``python -m modp_bench`` (the command line ``modp-bench sweep`` runs), one thread.
+
+    ``die_at``: the training loop SIGKILLs its own process after that step (``modp_bench.train.DIE_ENV``)."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    env.pop(DIE_ENV, None)
+    if die_at is not None:
+        env[DIE_ENV] = str(die_at)
+    cmd = [sys.executable, "-m", "modp_bench", *map(str, args)]
+    return subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=900)
+
+
+def run_args(tiny: dict[str, Path], method: str = "hpt", out: Path | None = None) -> list[str]:
+    """``run --method METHOD`` on the ``tiny`` fixture's sub-grid and split (its cross-domain group), on the CPU."""
+    return [
+        "run", "--method", method, "--group", "cross-domain", "--grid", str(tiny["grid"]),
+        "--splits", str(tiny["splits"]), "--demos", str(tiny["demos"]), "--out", str(out or tiny["out"]),
+        "--device", "cpu",
+    ]  # fmt: skip
+
+
+def collect_tiny(tiny: dict[str, Path], cells: str) -> None:
+    """Two expert demonstrations per cell of ``cells`` (``a4:e4,...``) into ``tiny["demos"]``."""
+    r = run_cli(
+        "collect", "--cells", cells, "--episodes", "2", "--out", str(tiny["demos"]), "--grid", str(tiny["grid"])
+    )
+    assert r.returncode == 0, r.stderr[-2000:]
+
+
+def stable(metrics: dict) -> dict:
+    """metrics.json without what may differ between a run killed and resumed and one that was not."""
+    return {k: v for k, v in metrics.items() if k not in ("timing", "provenance")}
