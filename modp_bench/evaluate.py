@@ -204,12 +204,8 @@ def evaluate(
     from .grid.make import make_cell_env
 
     partial_path = Path(run_dir) / EVAL_PARTIAL if run_dir is not None else None
-    done: dict[str, Any] = {}
-    if partial_path is not None and partial_path.exists():
-        saved = json.loads(partial_path.read_text())
-        same = (saved.get("episodes"), saved.get("stop_at_success"), saved.get("parallel_envs"))
-        if same == (episodes, stop_at_success, parallel_envs):
-            done = saved.get("cells", {})
+    settings = {"episodes": episodes, "stop_at_success": stop_at_success, "parallel_envs": parallel_envs}
+    done = load_partial(partial_path, settings) if partial_path is not None else {}
     seeds = list(eval_seeds(episodes))
     results: dict[str, dict[str, Any]] = {}
     eval_s = float(sum(v.get("wall_s", 0.0) for v in done.values()))
@@ -257,20 +253,28 @@ def evaluate(
             eval_s += summary["wall_s"]
             if partial_path is not None:
                 done[key] = summary
-                tmp = partial_path.with_name(partial_path.name + ".tmp")
-                tmp.write_text(
-                    json.dumps(
-                        {
-                            "episodes": episodes,
-                            "stop_at_success": stop_at_success,
-                            "parallel_envs": parallel_envs,
-                            "cells": done,
-                        },
-                        indent=1,
-                    )
-                )
-                os.replace(tmp, partial_path)
+                save_partial(partial_path, settings, done)
     return results, eval_s
+
+
+def load_partial(path: Path, settings: dict[str, Any], defaults: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The cells already evaluated by an interrupted evaluation with the same ``settings`` (``eval_cells.json``,
+    MetaWorld's ``eval_tasks.json``); a setting the file lacks counts as its ``defaults`` entry, else None.
+    Nothing if the file is missing or was written with other settings."""
+    if not path.exists():
+        return {}
+    saved = json.loads(path.read_text())
+    defaults = defaults or {}
+    if all(saved.get(k, defaults.get(k)) == v for k, v in settings.items()):
+        return saved.get("cells", {})
+    return {}
+
+
+def save_partial(path: Path, settings: dict[str, Any], cells: dict[str, Any]) -> None:
+    """Save the cells evaluated so far with their ``settings`` (atomically: a kill leaves the previous file)."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps({**settings, "cells": cells}, indent=1))
+    os.replace(tmp, path)
 
 
 def averages(cells: dict[str, dict[str, Any]]) -> tuple[float, float]:

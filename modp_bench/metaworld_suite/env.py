@@ -186,13 +186,13 @@ def evaluate_task(
     finally:
         for e in envs:
             e.close()
-    n_ok = int(success.sum())
-    return {
-        "episodes": episodes,
-        "successes_once": n_ok,
-        "successes_at_end": n_ok,
-        "success_once": n_ok / episodes if episodes else 0.0,
-        "success_at_end": n_ok / episodes if episodes else 0.0,
-        "mean_steps": float(steps.mean()) if episodes else 0.0,
-        "seeds": [seeds[0], seeds[-1]] if episodes else [],
-    }
+    from ..evaluate import cell_summary  # imported here: MetaWorld collection loads this module without torch
+
+    summary = cell_summary(
+        [
+            {"success_once": bool(ok), "success_at_end": bool(ok), "steps": int(n)}
+            for ok, n in zip(success, steps, strict=True)
+        ]
+    )
+    summary["seeds"] = [seeds[0], seeds[-1]] if episodes else []
+    return summary
