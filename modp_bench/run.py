@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -68,6 +69,57 @@ def _diff(a: Any, b: Any, prefix: str = "") -> str | None:
 
 def _comparable(cfg: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in cfg.items() if k not in _LOCATION_KEYS}
+
+
+# -- the run folder (shared with metaworld_suite/run.py) --------------------------------------------------------
+def check_saved_config(run_dir: Path, cfg: dict[str, Any], differs: Callable[[dict, dict], str | None] = _diff) -> None:
+    """An existing ``config.yaml`` in ``run_dir`` must hold ``cfg`` (location keys aside), else BenchError naming
+    the first key that differs (``differs(saved, cfg)``, by default the full key path)."""
+    cfg_path = run_dir / CONFIG
+    if not cfg_path.exists():
+        return
+    try:
+        saved = yaml.safe_load(cfg_path.read_text()) or {}
+    except yaml.YAMLError:
+        raise BenchError("unreadable config.yaml in an existing run folder", cfg_path) from None
+    here = json.loads(json.dumps(_comparable(cfg)))
+    diff = differs(_comparable(saved), here)
+    if diff:
+        raise BenchError(
+            f"this run folder holds a different config ({diff!r} differs); use another --out or delete the "
+            "folder to start over",
+            cfg_path,
+            diff,
+        )
+
+
+def complete_metrics(run_dir: Path) -> dict[str, Any] | None:
+    """The metrics of a finished run (``metrics.json`` with ``"complete": true``), else None."""
+    metrics_path = run_dir / METRICS
+    if not metrics_path.exists():
+        return None
+    try:
+        metrics = json.loads(metrics_path.read_text())
+    except json.JSONDecodeError:
+        return None
+    return metrics if metrics.get("complete") else None
+
+
+def write_config(run_dir: Path, cfg: dict[str, Any], method_file: Path) -> None:
+    """``config.yaml``, the first file of a run folder: the resolved config under a line naming the command."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / CONFIG).write_text(
+        f"# Resolved config of `{provenance.command_line()}` (method file {method_file.name}).\n"
+        + yaml.safe_dump(cfg, sort_keys=False)
+    )
+
+
+def write_metrics(run_dir: Path, metrics: dict[str, Any]) -> Path:
+    """``metrics.json``, the last file of a run folder (written atomically: its presence marks the run done)."""
+    tmp = run_dir / (METRICS + ".tmp")
+    tmp.write_text(json.dumps(metrics, indent=1) + "\n")
+    os.replace(tmp, run_dir / METRICS)
+    return run_dir / METRICS
 
 
 def parse_eval_cells(text: str, test: list[Cell], grid: Grid, file: Path) -> list[Cell]:
@@ -302,11 +354,7 @@ def run_cmd(
         return done
     if cfg["policy"] != "expert":
         check_demos(demos, training_cells(cfg, split), grid, grid_path)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / CONFIG).write_text(
-        f"# Resolved config of `{provenance.command_line()}` (method file {method_file.name}).\n"
-        + yaml.safe_dump(cfg, sort_keys=False)
-    )
+    write_config(run_dir, cfg, method_file)
     console.print(f"[bold]{method}[/] on {protocol}/{group} seed {seed}: {run_dir}")
     for w in split.warnings:
         console.print(f"[yellow]split warning:[/] {w}")
@@ -327,7 +375,7 @@ def run_cmd(
             "grid_path": grid_path,
         }
         policy, normalizers, train_info = _train_policy(
-            cfg, method_file, split, grid, demos, run_dir, dev, init, freeze_trunk, out, console, progress, base_args
+            cfg, method_file, split, grid, demos, run_dir, dev, out, console, progress, base_args
         )
         record = [] if hasattr(policy, "diagnostics") else None
         make_actor = policy_actor_factory(policy, normalizers, dev, record)
@@ -350,9 +398,7 @@ def run_cmd(
     metrics = _metrics(cfg, split, grid, profile, train_steps, cells, train_info, eval_s)
     if record:
         metrics["diagnostics"] = _prototype_diagnostics(policy, record)
-    tmp = run_dir / (METRICS + ".tmp")
-    tmp.write_text(json.dumps(metrics, indent=1) + "\n")
-    os.replace(tmp, run_dir / METRICS)
+    write_metrics(run_dir, metrics)
     if "diagnostics" in metrics:
         from .diagnostics import heatmap_from_metrics
 
@@ -363,43 +409,20 @@ def run_cmd(
             f"{d['agent_purity']['nmi']:.2f}, env NMI {d['env_purity']['nmi']:.2f}; heatmap {png}"
         )
     console.print(results_table(f"{method} - {protocol}/{group} - seed {seed}", metrics["cells"]))
-    console.print(
-        f"train {train_info['train_s']:.0f} s ({train_info['samples_per_s']:.0f} samples/s), eval {eval_s:.0f} s; "
-        f"wrote {run_dir / METRICS}"
-    )
+    console.print(done_line(train_info, eval_s, run_dir / METRICS))
     return metrics
 
 
 def _check_run_dir(run_dir: Path, cfg: dict[str, Any], console: Console) -> dict[str, Any] | None:
     """A complete run with this config -> its metrics (skipped); a different config -> BenchError."""
-    cfg_path = run_dir / CONFIG
-    if cfg_path.exists():
-        try:
-            saved = yaml.safe_load(cfg_path.read_text()) or {}
-        except yaml.YAMLError:
-            raise BenchError("unreadable config.yaml in an existing run folder", cfg_path) from None
-        here = json.loads(json.dumps(_comparable(cfg)))
-        diff = _diff(_comparable(saved), here)
-        if diff:
-            raise BenchError(
-                f"this run folder holds a different config ({diff!r} differs); use another --out or delete the "
-                "folder to start over",
-                cfg_path,
-                diff,
-            )
-    metrics_path = run_dir / METRICS
-    if metrics_path.exists():
-        try:
-            metrics = json.loads(metrics_path.read_text())
-        except json.JSONDecodeError:
-            metrics = {}
-        if metrics.get("complete"):
-            from .evaluate import results_table
+    check_saved_config(run_dir, cfg)
+    metrics = complete_metrics(run_dir)
+    if metrics is not None:
+        from .evaluate import results_table
 
-            console.print(results_table(f"{cfg['method']} (already complete)", metrics.get("cells", {})))
-            console.print(f"already complete: {run_dir} (skipped; delete the folder to rerun)")
-            return metrics
-    return None
+        console.print(results_table(f"{cfg['method']} (already complete)", metrics.get("cells", {})))
+        console.print(f"already complete: {run_dir} (skipped; delete the folder to rerun)")
+    return metrics
 
 
 def _train_policy(
@@ -410,20 +433,16 @@ def _train_policy(
     demos: Path,
     run_dir: Path,
     dev: torch.device,
-    init: Path | None,
-    freeze_trunk: bool,
     out: Path,
     console: Console,
     progress: bool,
     base_args: dict[str, Any],
 ) -> tuple[torch.nn.Module, Normalizers, dict[str, Any]]:
     from .data.dataset import ChunkDataset
-    from .train import TrainConfig, seed_everything, train
+    from .train import TrainConfig, train
 
     train_cfg = TrainConfig.from_dict(cfg["train"], str(method_file))
     episodes = load_demos(demos, training_cells(cfg, split), grid, base_args["grid_path"])
-    seed = int(cfg["seed"])
-
     base = None
     normalizers = None
     if cfg["policy"] == "modp":
@@ -431,36 +450,60 @@ def _train_policy(
     horizon = int(cfg["model"]["horizon"])
     dataset = ChunkDataset(episodes, horizon, int(cfg.get("data", {}).get("val_episodes", 2)), normalizers)
     dims = dataset.dims()
-    seed_everything(seed)
-    if cfg["policy"] == "hpt":
-        policy = build_hpt(cfg["model"], dims, method_file)
-        if init is not None:
-            load_pretrained_trunk(policy, Path(init), console)
-        if freeze_trunk:
-            for p in policy.trunk.parameters():
-                p.requires_grad_(False)
-    else:
-        policy = _modp_from_base(base, cfg, method_file)
-        if freeze_trunk:  # the paper's "finetune" column: π_base's trunk weights fixed; masks still follow Eq. 12
-            for p in policy.base.trunk.parameters():
-                p.requires_grad_(False)
+    policy = build_policy(cfg, dims, base, method_file, console)
     n_params = sum(p.numel() for p in policy.parameters())
     console.print(
         f"{len(dataset.cells)} training cells, {sum(dataset.n_samples().values())} samples, "
         f"{n_params / 1e6:.2f}M parameters, {train_cfg.steps} steps x {dataset.per_cell(train_cfg.batch_size)} "
         f"samples/cell on {dev}"
     )
-    extra = {"model": dict(cfg["model"]), "dims": [dict(d) for d in dims], "policy": cfg["policy"]}
+    extra = checkpoint_extra(cfg, dims)
     res = train(policy, dataset, train_cfg, run_dir, device=dev, extra_state=extra, progress=progress, console=console)
+    return policy, dataset.normalizers, train_summary(res, console)
+
+
+def build_policy(
+    cfg: dict[str, Any],
+    dims: tuple[dict, dict, dict],
+    base: torch.nn.Module | None,
+    method_file: Path,
+    console: Console,
+) -> torch.nn.Module:
+    """The policy to train, built right after seeding every RNG with ``cfg["seed"]``: HPT (with ``--init``'s
+    pretrained trunk) or MoDP on π_base ``base``. ``--freeze-trunk`` fixes the trunk's weights; inside MoDP those
+    of π_base's trunk (the paper's "finetune" column; the masks still follow Eq. 12). Grid and MetaWorld runs."""
+    from .train import seed_everything
+
+    seed_everything(int(cfg["seed"]))
+    if cfg["policy"] == "hpt":
+        policy = build_hpt(cfg["model"], dims, method_file)
+        if cfg["init"] is not None:
+            load_pretrained_trunk(policy, Path(cfg["init"]), console)
+        trunk = policy.trunk
+    else:
+        policy = _modp_from_base(base, cfg, method_file)
+        trunk = policy.base.trunk
+    if cfg["freeze_trunk"]:
+        for p in trunk.parameters():
+            p.requires_grad_(False)
+    return policy
+
+
+def checkpoint_extra(cfg: dict[str, Any], dims: tuple[dict, dict, dict]) -> dict[str, Any]:
+    """What a checkpoint keeps besides the weights so that :func:`load_hpt_run` can rebuild the policy."""
+    return {"model": dict(cfg["model"]), "dims": [dict(d) for d in dims], "policy": cfg["policy"]}
+
+
+def train_summary(res: Any, console: Console) -> dict[str, Any]:
+    """The part of :func:`modp_bench.train.train`'s result that metrics.json reports (resumption announced)."""
     if res.resumed_from:
         console.print(f"resumed from step {res.resumed_from}")
-    info = {
+    return {
         "train_s": res.train_s,
         "samples_per_s": res.samples_per_s,
         "final": res.final,
         "resumed_from": res.resumed_from,
     }
-    return policy, dataset.normalizers, info
 
 
 def load_hpt_run(run_dir: Path, device: torch.device) -> tuple[torch.nn.Module, Normalizers]:
@@ -554,7 +597,6 @@ def _metrics(
 ) -> dict[str, Any]:
     from .evaluate import averages
 
-    once, end = averages(cells)
     env_steps = sum(int(c.get("env_steps", 0)) for c in cells.values())
     return {
         "suite": "grid",
@@ -566,18 +608,44 @@ def _metrics(
         "split_hash": split.split_hash(),
         "profile": profile,
         "train_steps": train_steps,
+        **metrics_tail(cells, averages(cells), train_info, eval_s, env_steps),
+    }
+
+
+def metrics_tail(
+    cells: dict[str, dict[str, Any]],
+    avg: tuple[float, float],
+    train_info: dict[str, Any],
+    eval_s: float,
+    env_steps: float,
+    **timing_extra: Any,
+) -> dict[str, Any]:
+    """The keys that close every metrics.json, grid and MetaWorld (docs/architecture.md, "Run folders"): the cells
+    without their wall times, the averages ``avg`` (success_once, success_at_end), the last logged training
+    losses, ``timing`` (``timing_extra`` after the evaluation speed), provenance and ``"complete": true``."""
+    once, end = avg
+    return {
         "cells": {k: {kk: vv for kk, vv in v.items() if kk != "wall_s"} for k, v in cells.items()},
         "avg_success_once": once,
         "avg_success_at_end": end,
-        "final_losses": {k: v for k, v in train_info["final"].items() if k not in ("lr",)},
+        "final_losses": {k: v for k, v in train_info["final"].items() if k != "lr"},
         "timing": {
             "train_s": round(float(train_info["train_s"]), 2),
             "eval_s": round(float(eval_s), 2),
             "samples_per_s": round(float(train_info["samples_per_s"]), 1),
             "eval_env_steps_per_s": round(env_steps / eval_s, 1) if eval_s > 0 else 0.0,
+            **timing_extra,
             "resumed_from_step": train_info["resumed_from"],
             "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
         },
         "provenance": provenance.collect(),
         "complete": True,
     }
+
+
+def done_line(train_info: dict[str, Any], eval_s: float, metrics_path: Path) -> str:
+    """The last line a run prints."""
+    return (
+        f"train {train_info['train_s']:.0f} s ({train_info['samples_per_s']:.0f} samples/s), eval {eval_s:.0f} s; "
+        f"wrote {metrics_path}"
+    )

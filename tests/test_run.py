@@ -80,6 +80,50 @@ def test_method_resolution_profiles_and_overrides() -> None:
         resolve_method("hpt", "quick", overrides={"model_size": "huge"})
 
 
+# -- the run folder and the resumable evaluation file (no simulator) ----------------------------------------------
+def test_run_folder_config_check_and_completion(tmp_path: Path) -> None:
+    from modp_bench.run import check_saved_config, complete_metrics, write_config, write_metrics
+
+    cfg = {"method": "hpt", "train": {"steps": 6, "lr": 1e-3}, "demos": "data/demos", "device": "cpu"}
+    check_saved_config(tmp_path, cfg)  # an empty folder accepts any config
+    write_config(tmp_path, cfg, Path("baselines/hpt.yaml"))
+    assert yaml.safe_load((tmp_path / "config.yaml").read_text()) == cfg
+    check_saved_config(tmp_path, {**cfg, "demos": "elsewhere", "device": "cuda"})  # locations do not count
+    with pytest.raises(BenchError, match="different config") as exc:
+        check_saved_config(tmp_path, {**cfg, "train": {"steps": 7, "lr": 1e-3}})
+    assert exc.value.field == "train.steps" and exc.value.file == str(tmp_path / "config.yaml")
+    with pytest.raises(BenchError) as exc:  # another comparison: the first top-level key that differs
+        check_saved_config(tmp_path, {**cfg, "train": {"steps": 7}}, lambda a, b: "train" if a != b else None)
+    assert exc.value.field == "train"
+
+    assert complete_metrics(tmp_path) is None
+    write_metrics(tmp_path, {"complete": False})
+    assert complete_metrics(tmp_path) is None
+    (tmp_path / "metrics.json").write_text('{"complete": tr')
+    assert complete_metrics(tmp_path) is None
+    assert write_metrics(tmp_path, {"complete": True, "cells": {}}) == tmp_path / "metrics.json"
+    assert complete_metrics(tmp_path) == {"complete": True, "cells": {}}
+    assert not (tmp_path / "metrics.json.tmp").exists()
+
+
+def test_partial_evaluation_resumes_only_with_the_same_settings(tmp_path: Path) -> None:
+    from modp_bench.evaluate import load_partial, save_partial
+
+    path = tmp_path / "eval_cells.json"
+    settings = {"episodes": 2, "stop_at_success": False, "parallel_envs": 2}
+    assert load_partial(path, settings) == {}
+    cells = {"a5:e5": {"episodes": 2, "successes_once": 1}}
+    save_partial(path, settings, cells)
+    assert json.loads(path.read_text()) == {**settings, "cells": cells}
+    assert load_partial(path, settings) == cells
+    assert load_partial(path, {**settings, "parallel_envs": 1}) == {}
+    # a setting the file does not hold counts as its default (MetaWorld's max_steps), else as None
+    save_partial(path, {"episodes": 2}, cells)
+    assert load_partial(path, {"episodes": 2, "max_steps": 500}, defaults={"max_steps": 500}) == cells
+    assert load_partial(path, {"episodes": 2, "max_steps": 30}, defaults={"max_steps": 500}) == {}
+    assert load_partial(path, {"episodes": 2, "max_steps": 500}) == {}
+
+
 # -- end to end (simulator) -------------------------------------------------------------------------------------
 @pytest.mark.sim
 @pytest.mark.slow

@@ -19,9 +19,7 @@ task). A complete run is skipped; a partial one resumes; a folder holding anothe
 
 from __future__ import annotations
 
-import json
 import math
-import os
 import time
 from pathlib import Path
 from typing import Any
@@ -30,8 +28,20 @@ import torch
 import yaml
 from rich.console import Console
 
-from .. import provenance
 from ..errors import BenchError
+from ..run import (
+    CONFIG,
+    METRICS,
+    build_policy,
+    check_saved_config,
+    checkpoint_extra,
+    complete_metrics,
+    done_line,
+    metrics_tail,
+    train_summary,
+    write_config,
+    write_metrics,
+)
 from ..runtime import REPO_ROOT
 from .collect import DEFAULT_OUT as DEFAULT_DEMOS
 from .collect import load_task_episodes
@@ -39,8 +49,6 @@ from .env import AGENT_ID, MAX_STEPS, evaluate_task
 from .tasks import check_installed, parse_tasks
 
 DEFAULT_RUNS = REPO_ROOT / "results" / "metaworld" / "runs"
-CONFIG = "config.yaml"
-METRICS = "metrics.json"
 EVAL_PARTIAL = "eval_tasks.json"
 VAL_ACTION_LOG = "val_action_loss.csv"
 VAL_FRACTION = 0.10
@@ -50,7 +58,6 @@ MW_OVERRIDES: dict[str, dict[str, str]] = {
     "quick": {"train.batch_size": "168", "train.steps": "2000", "train.val_every": "100"},
     "paper": {"train.batch_size": "1024"},
 }
-_LOCATION_KEYS = ("demos", "device")
 
 
 def run_dir_of(out: Path, mode: str, method: str, seed: int) -> Path:
@@ -119,37 +126,22 @@ def _resolve(
     return cfg, path
 
 
+def _top_level_diff(saved: dict[str, Any], here: dict[str, Any]) -> str | None:
+    """The first top-level key whose value differs (a key missing on one side counts as None)."""
+    keys = sorted(k for k in set(here) | set(saved) if here.get(k) != saved.get(k))
+    return keys[0] if keys else None
+
+
 def _check_run_dir(run_dir: Path, cfg: dict[str, Any], console: Console) -> dict[str, Any] | None:
     """A complete run with this config -> its metrics; another config in the folder -> BenchError."""
-    cfg_path = run_dir / CONFIG
-    if cfg_path.exists():
-        try:
-            saved = yaml.safe_load(cfg_path.read_text()) or {}
-        except yaml.YAMLError:
-            raise BenchError("unreadable config.yaml in an existing run folder", cfg_path) from None
-        here = json.loads(json.dumps({k: v for k, v in cfg.items() if k not in _LOCATION_KEYS}))
-        there = {k: v for k, v in saved.items() if k not in _LOCATION_KEYS}
-        diff = sorted(k for k in set(here) | set(there) if here.get(k) != there.get(k))
-        if diff:
-            raise BenchError(
-                f"this run folder holds a different config ({diff[0]!r} differs); use another --out or delete "
-                "the folder to start over",
-                cfg_path,
-                diff[0],
-            )
-    metrics_path = run_dir / METRICS
-    if metrics_path.exists():
-        try:
-            metrics = json.loads(metrics_path.read_text())
-        except json.JSONDecodeError:
-            metrics = {}
-        if metrics.get("complete"):
-            console.print(
-                f"already complete: {run_dir} (average success {metrics.get('avg_success_once', 0):.2f}; "
-                "delete the folder to rerun)"
-            )
-            return metrics
-    return None
+    check_saved_config(run_dir, cfg, _top_level_diff)
+    metrics = complete_metrics(run_dir)
+    if metrics is not None:
+        console.print(
+            f"already complete: {run_dir} (average success {metrics.get('avg_success_once', 0):.2f}; "
+            "delete the folder to rerun)"
+        )
+    return metrics
 
 
 def _load_episodes(demos: Path, tasks: list[str]) -> dict[tuple[str, str], list]:
@@ -231,23 +223,14 @@ def run_metaworld(
     if cfg["policy"] == "modp":
         base = _modp_base(cfg, out, demos, steps, episodes, init, freeze_trunk, overrides, device, console, progress)
 
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / CONFIG).write_text(
-        f"# Resolved config of `{provenance.command_line()}` (method file {method_file.name}).\n"
-        + yaml.safe_dump(cfg, sort_keys=False)
-    )
+    write_config(run_dir, cfg, method_file)
     console.print(f"[bold]{method}[/] MetaWorld {mode}, {len(names)} task(s), seed {seed}: {run_dir}")
     policy, normalizers, train_info = _train(cfg, method_file, episodes_by_cell, base, run_dir, dev, console, progress)
     cells, eval_s = _evaluate(policy, normalizers, names, cfg["eval"], run_dir, dev, console, progress)
     metrics = _metrics(cfg, cells, train_info, eval_s)
-    tmp = run_dir / (METRICS + ".tmp")
-    tmp.write_text(json.dumps(metrics, indent=1) + "\n")
-    os.replace(tmp, run_dir / METRICS)
+    write_metrics(run_dir, metrics)
     _print_table(console, f"{method} - MetaWorld {mode} - seed {seed}", cells)
-    console.print(
-        f"train {train_info['train_s']:.0f} s ({train_info['samples_per_s']:.0f} samples/s), eval {eval_s:.0f} s; "
-        f"wrote {run_dir / METRICS}"
-    )
+    console.print(done_line(train_info, eval_s, run_dir / METRICS))
     return metrics
 
 
@@ -288,28 +271,14 @@ def _modp_base(cfg, out, demos, steps, episodes, init, freeze_trunk, overrides, 
 
 def _train(cfg, method_file, episodes_by_cell, base, run_dir, dev, console, progress):
     from ..data.dataset import ChunkDataset
-    from ..run import build_hpt, load_pretrained_trunk
-    from ..train import TrainConfig, seed_everything, train
+    from ..train import TrainConfig, train
 
     train_cfg = TrainConfig.from_dict(cfg["train"], str(method_file))
     horizon = int(cfg["model"]["horizon"])
     base_norm = base[1] if base is not None else None
     dataset = ChunkDataset(episodes_by_cell, horizon, int(cfg["data"]["val_episodes"]), base_norm)
     dims = dataset.dims()
-    seed_everything(int(cfg["seed"]))
-    if cfg["policy"] == "hpt":
-        policy = build_hpt(cfg["model"], dims, method_file)
-        if cfg["init"] is not None:
-            load_pretrained_trunk(policy, Path(cfg["init"]), console)
-        trunk = policy.trunk
-    else:
-        from ..models.modp import MoDPPolicy
-
-        policy = MoDPPolicy.from_base(base[0], cfg.get("modp"), str(method_file))
-        trunk = policy.base.trunk
-    if cfg["freeze_trunk"]:
-        for p in trunk.parameters():
-            p.requires_grad_(False)
+    policy = build_policy(cfg, dims, base[0] if base is not None else None, method_file, console)
     n_params = sum(p.numel() for p in policy.parameters())
     n_val = sum(len(v) for v in dataset.val_episodes.values())
     console.print(
@@ -317,7 +286,7 @@ def _train(cfg, method_file, episodes_by_cell, base, run_dir, dev, console, prog
         f"({n_val} episodes held out for validation), {n_params / 1e6:.2f}M parameters, {train_cfg.steps} steps x "
         f"{dataset.per_cell(train_cfg.batch_size)} samples/task on {dev}"
     )
-    extra = {"model": dict(cfg["model"]), "dims": [dict(d) for d in dims], "policy": cfg["policy"]}
+    extra = checkpoint_extra(cfg, dims)
     if not (run_dir / "checkpoint.pt").exists():
         (run_dir / VAL_ACTION_LOG).unlink(missing_ok=True)
     res = train(
@@ -332,11 +301,7 @@ def _train(cfg, method_file, episodes_by_cell, base, run_dir, dev, console, prog
         description=f"train {cfg['method']}",
         on_log=ValActionLog(policy, dataset, dev, run_dir / VAL_ACTION_LOG),
     )
-    if res.resumed_from:
-        console.print(f"resumed from step {res.resumed_from}")
-    info = {"train_s": res.train_s, "samples_per_s": res.samples_per_s, "final": res.final}
-    info["resumed_from"] = res.resumed_from
-    return policy, dataset.normalizers, info
+    return policy, dataset.normalizers, train_summary(res, console)
 
 
 class ValActionLog:
@@ -376,13 +341,12 @@ def _evaluate(policy, normalizers, tasks, ev, run_dir, dev, console, progress):
     """Evaluate every task, saving each finished task to eval_tasks.json (a rerun skips it)."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+    from ..evaluate import load_partial, save_partial
+
     episodes, max_steps = int(ev["episodes"]), int(ev["max_steps"])
     partial = run_dir / EVAL_PARTIAL
-    done: dict[str, Any] = {}
-    if partial.exists():
-        saved = json.loads(partial.read_text())
-        if saved.get("episodes") == episodes and saved.get("max_steps", MAX_STEPS) == max_steps:
-            done = saved.get("cells", {})
+    settings = {"episodes": episodes, "max_steps": max_steps}
+    done = load_partial(partial, settings, defaults={"max_steps": MAX_STEPS})
     cells: dict[str, dict[str, Any]] = {}
     bar = Progress(
         TextColumn("[bold]eval {task.fields[name]}"),
@@ -411,9 +375,7 @@ def _evaluate(policy, normalizers, tasks, ev, run_dir, dev, console, progress):
             bar.remove_task(job)
             console.print(f"{t}: {summary['successes_once']}/{episodes} ({summary['wall_s']:.0f} s)")
             cells[t] = done[t] = summary
-            tmp = partial.with_name(partial.name + ".tmp")
-            tmp.write_text(json.dumps({"episodes": episodes, "max_steps": max_steps, "cells": done}, indent=1))
-            os.replace(tmp, partial)
+            save_partial(partial, settings, done)
     eval_s = float(sum(c.get("wall_s", 0.0) for c in cells.values()))
     return cells, eval_s
 
@@ -435,21 +397,14 @@ def _metrics(cfg, cells, train_info, eval_s) -> dict[str, Any]:
         "val_episodes_per_task": int(cfg["data"]["val_episodes"]),
         "init": cfg["init"],
         "freeze_trunk": cfg["freeze_trunk"],
-        "cells": {k: {kk: vv for kk, vv in v.items() if kk != "wall_s"} for k, v in cells.items()},
-        "avg_success_once": once,
-        "avg_success_at_end": end,
-        "final_losses": {k: v for k, v in train_info["final"].items() if k != "lr"},
-        "timing": {
-            "train_s": round(float(train_info["train_s"]), 2),
-            "eval_s": round(float(eval_s), 2),
-            "samples_per_s": round(float(train_info["samples_per_s"]), 1),
-            "eval_env_steps_per_s": round(env_steps / eval_s, 1) if eval_s > 0 else 0.0,
-            "eval_s_per_task": {k: v.get("wall_s") for k, v in cells.items()},
-            "resumed_from_step": train_info["resumed_from"],
-            "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
-        },
-        "provenance": provenance.collect(),
-        "complete": True,
+        **metrics_tail(
+            cells,
+            (once, end),
+            train_info,
+            eval_s,
+            env_steps,
+            eval_s_per_task={k: v.get("wall_s") for k, v in cells.items()},
+        ),
     }
 
 
