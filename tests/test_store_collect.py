@@ -234,3 +234,85 @@ def test_collect_with_two_workers(tmp_path):
     for agent in ("a5", "a4"):
         (ep,) = load_cell_episodes(tmp_path, agent, "e4")
         assert ep.success and ep.actions.shape[1] == 7
+
+
+def _record(tmp: Path, cell: tuple[str, str], lean: bool, seeds: list[int], max_steps: int) -> tuple[dict, list]:
+    """Record expert episodes of ``cell`` (at most ``max_steps`` steps each; odd seeds discarded) in a fresh env,
+    through ManiSkill's RecordEpisode or collect's recorder; returns (HDF5 digest, JSON episodes)."""
+    from mani_skill.utils.wrappers.record import RecordEpisode
+
+    from modp_bench.data.collect import REWARD_MODE, _json_written_at_close, _recorder_class
+    from modp_bench.experts import expert_for
+    from modp_bench.grid.make import make_cell_env
+
+    cls = _recorder_class() if lean else RecordEpisode
+    kw = dict(output_dir=str(tmp), trajectory_name="t", save_video=False, save_on_reset=False, record_reward=True)
+    rec = cls(make_cell_env(GRID, *cell, reward_mode=REWARD_MODE), **kw)
+    expert = expert_for(GRID, *cell)
+    with _json_written_at_close():
+        for seed in seeds:
+            obs, _ = rec.reset(seed=seed)
+            expert.reset(rec, seed)
+            for _ in range(max_steps):
+                obs, *_ = rec.step(expert.act(rec, obs))
+            rec.flush_trajectory(save=seed % 2 == 0)
+    rec.close()
+    return _h5_digest(tmp / "t.h5"), json.loads((tmp / "t.json").read_text())["episodes"]
+
+
+@pytest.mark.sim
+@pytest.mark.parametrize("cell", [("a5", "e4"), ("a1", "e1")])  # Panda PushCube; Fetch and a drawer articulation
+def test_collect_recorder_writes_what_record_episode_writes(cell, tmp_path):
+    """The recorder reads env states from SAPIEN and buffers steps in lists: the files must be RecordEpisode's."""
+    seeds = [0, 1, 2]
+    ref = _record(tmp_path / "stock", cell, False, seeds, 6)
+    got = _record(tmp_path / "lean", cell, True, seeds, 6)
+    assert got[0].keys() == ref[0].keys() and any("env_states" in k for k in ref[0])
+    assert got == ref
+
+
+@pytest.mark.sim
+def test_collect_recorder_refuses_a_state_that_differs_from_get_state_dict(tmp_path, monkeypatch):
+    from modp_bench.data import collect
+
+    real = collect._StateReader.__call__
+
+    def off_by_one_ulp(self):
+        state = real(self)
+        state["actors"]["cube"] = np.nextafter(state["actors"]["cube"], np.float32(np.inf))
+        return state
+
+    monkeypatch.setattr(collect._StateReader, "__call__", off_by_one_ulp)
+    with pytest.raises(RuntimeError, match="disagrees with env.get_state_dict"):
+        _record(tmp_path, ("a5", "e4"), True, [0], 2)
+
+
+def test_append_all_matches_record_episodes_step_by_step_appends():
+    from mani_skill.utils import common
+
+    from modp_bench.data.collect import _append_all
+
+    rng = np.random.default_rng(0)
+
+    def tree(rows: int) -> dict:
+        return {
+            "a": {"x": rng.normal(size=(rows, 1, 3)).astype(np.float32), "b": rng.random((rows, 1)) < 0.5},
+            "act": rng.normal(size=(rows, 1, 4)),  # float64 buffer, float32 steps: promoted as step by step
+        }
+
+    buf = tree(3)
+    steps = []
+    for _ in range(5):
+        s = tree(1)
+        s["act"] = s["act"][0].astype(np.float32)  # a step without the env axis: append_dict_array's fix-up
+        steps.append(s)
+    want = {k: (dict(v) if isinstance(v, dict) else v) for k, v in buf.items()}
+    want["a"] = dict(buf["a"])
+    for s in steps:
+        want = common.append_dict_array(want, s)
+    got = _append_all({"a": dict(buf["a"]), "act": buf["act"]}, steps)
+    assert list(got) == list(want) and list(got["a"]) == list(want["a"])
+    for k in ("x", "b"):
+        assert got["a"][k].dtype == want["a"][k].dtype and np.array_equal(got["a"][k], want["a"][k])
+    assert got["act"].dtype == want["act"].dtype and np.array_equal(got["act"], want["act"])
+    assert _append_all(np.zeros((1, 1)), [np.ones((1, 1)), None]) is None
