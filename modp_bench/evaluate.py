@@ -201,8 +201,10 @@ def evaluate(
     saved to ``eval_cells.json`` and a rerun skips it (resumable; episodes are deterministic given the seed and
     ``parallel_envs``, so the result is the same).
     """
+    from .experts.core import quiet_maniskill
     from .grid.make import make_cell_env
 
+    quiet_maniskill()  # ManiSkill warns on every env build (no CUDA render device, actor poses) under the bar
     partial_path = Path(run_dir) / EVAL_PARTIAL if run_dir is not None else None
     settings = {"episodes": episodes, "stop_at_success": stop_at_success, "parallel_envs": parallel_envs}
     done = load_partial(partial_path, settings) if partial_path is not None else {}
