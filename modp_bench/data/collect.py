@@ -16,10 +16,10 @@ to the JSON, the HDF5 is renamed into place and the JSON last -- the JSON is the
 partial folder is removed. A complete cell is skipped; a foreign, truncated or mismatching file stops the
 command before anything runs (BenchError naming the file and field) and is never overwritten.
 
-Recording: ``RecordEpisode`` is subclassed (``_recorder_class``) to do less per step for the same files -- the env
+Recording: ``RecordEpisode`` is subclassed (``_recorder_class``) to do less per step for the same files: the env
 state is read straight from SAPIEN instead of through ``get_state_dict()``'s batched torch structures (checked
-against it twice per episode) and steps are buffered in lists and concatenated once per episode -- and the
-imports are exempted from garbage collection while a chunk runs (``_imports_frozen_for_gc``).
+against it after every reset and once in motion per env), steps are buffered in lists and concatenated once per
+episode, and the imports are exempted from garbage collection while a chunk runs (``_imports_frozen_for_gc``).
 
 Throughput: after each chunk its first and last kept episodes are replayed open loop in the same env (no
 expert, no recording) to time the raw simulator step rate of that env and control mode; the summary prints the
@@ -346,8 +346,9 @@ def _recorder_class() -> type:
     ``step`` is mani-skill 3.0.1's trajectory branch (no video) with the env state from :class:`_StateReader`
     instead of ``get_state_dict()``. Where the reader may differ from the env's own state dict (an env that
     overrides ``get_state_dict``, a controller with state, more than one sub-scene, GPU simulation) it is not
-    used; where it is, every episode checks it twice against ``get_state_dict()`` -- after the reset and at
-    the last step, before the episode is written -- and a mismatch raises instead of writing the episode.
+    used; where it is, it is checked against ``get_state_dict()`` after every reset (the state RecordEpisode
+    buffers there) and at the last step of the env's first episode, before it is written (a state in motion);
+    a mismatch raises instead of writing the episode.
     """
     from mani_skill.envs.sapien_env import BaseEnv
     from mani_skill.utils import common
@@ -360,6 +361,7 @@ def _recorder_class() -> type:
                 raise ValueError("CollectRecordEpisode records trajectories only (save_video=False)")
             self._reader: _StateReader | None = None
             self._pending: list[dict[str, Any]] = []
+            self._checked_moving = False
 
         def _usable(self) -> bool:
             base = self.base_env
@@ -402,7 +404,9 @@ def _recorder_class() -> type:
 
         def flush_trajectory(self, *args: Any, **kwargs: Any) -> None:
             self._materialize()
-            self._check("at the episode's last step")
+            if not self._checked_moving:  # once per env: a state in motion (a reset's has zero velocities)
+                self._check("at the last step of its first episode")
+                self._checked_moving = self._reader is not None
             super().flush_trajectory(*args, **kwargs)
 
         def close(self) -> None:
