@@ -10,7 +10,8 @@ from pathlib import Path
 import pytest
 import torch
 import yaml
-from test_modp import E2E_TINY, SMALL, TINY, _cli, dataset, modp, obs, random_masks
+from helpers import collect_tiny, run_args, run_cli
+from test_modp import E2E_TINY, SMALL, TINY, dataset, modp, obs, random_masks
 from typer.testing import CliRunner
 
 from modp_bench.benchmarks_routing import JSON, MD, PARTIAL, load_modp_run, routing, verdict
@@ -134,30 +135,16 @@ def _ckpt(run: Path, **over) -> None:
 # -- a tiny real run through the CLI (simulator) ------------------------------------------------------------------
 @pytest.mark.sim
 @pytest.mark.slow
-def test_tiny_routing_bench_end_to_end(tmp_path) -> None:
+def test_tiny_routing_bench_end_to_end(tiny, tmp_path) -> None:
     """collect -> run --method modp (tiny) -> bench routing --episodes 1: both routings evaluated, files written."""
-    from modp_bench.grid.config import DEFAULT_GRID, load_grid
-
-    raw = yaml.safe_load(DEFAULT_GRID.read_text())
-    raw["agents"] = {k: v for k, v in raw["agents"].items() if k in ("a4", "a5")}
-    raw["envs"] = {k: v for k, v in raw["envs"].items() if k in ("e4", "e5")}
-    grid = tmp_path / "grid.yaml"
-    grid.write_text(yaml.safe_dump(raw, sort_keys=False))
-    split = {"protocol": "canonical", "group": "cross-domain", "seed": 0, "grid_hash": load_grid(grid).hash(),
-             "test": [["a5", "e5"]], "train": [["a4", "e4"], ["a4", "e5"], ["a5", "e4"]]}  # fmt: skip
-    (tmp_path / "splits" / "canonical").mkdir(parents=True)
-    (tmp_path / "splits" / "canonical" / "cross-domain.yaml").write_text(yaml.safe_dump(split))
-    demos, runs, out = tmp_path / "demos", tmp_path / "runs", tmp_path / "out"
-    r = _cli(["collect", "--cells", "a4:e4,a4:e5,a5:e4", "--episodes", "2", "--out", str(demos), "--grid", str(grid)])
-    assert r.returncode == 0, r.stderr[-2000:]
-    r = _cli(["run", "--method", "modp", "--group", "cross-domain", "--grid", str(grid),
-              "--splits", str(tmp_path / "splits"), "--demos", str(demos), "--out", str(runs), "--device", "cpu",
-              *E2E_TINY])  # fmt: skip
+    grid, runs, out = tiny["grid"], tiny["out"], tmp_path / "out"
+    collect_tiny(tiny, "a4:e4,a4:e5,a5:e4")
+    r = run_cli(*run_args(tiny, "modp"), *E2E_TINY)
     assert r.returncode == 0, r.stderr[-3000:]
     run = runs / "canonical" / "cross-domain" / "modp" / "seed0"
     before = {p.name: p.stat().st_mtime_ns for p in run.iterdir()}
 
-    r = _cli(["bench", "routing", "--run", str(run), "--episodes", "1", "--out", str(out), "--grid", str(grid)])
+    r = run_cli("bench", "routing", "--run", str(run), "--episodes", "1", "--out", str(out), "--grid", str(grid))
     assert r.returncode == 0, r.stderr[-3000:]
     assert {p.name: p.stat().st_mtime_ns for p in run.iterdir()} == before  # the run folder is only read
     assert not (out / PARTIAL).exists()
@@ -196,11 +183,11 @@ def test_tiny_routing_bench_end_to_end(tmp_path) -> None:
     modes = {m: {ck: {k: x for k, x in c.items() if k not in strip} for ck, c in res["modes"][m]["cells"].items()}
              for m in ("topk", "exact")}  # fmt: skip
     (out / PARTIAL).write_text(json.dumps({"key": key, "modes": modes}))
-    r = _cli(["bench", "routing", "--run", str(run), "--episodes", "1", "--out", str(out), "--grid", str(grid)])
+    r = run_cli("bench", "routing", "--run", str(run), "--episodes", "1", "--out", str(out), "--grid", str(grid))
     assert r.returncode == 0 and "resuming: 2" in r.stdout and "a5:e5: top-2 routing" not in r.stdout, r.stderr[-2000:]
     again = json.loads((out / JSON).read_text())
     assert again["modes"] == res["modes"] and again["verdict"] == res["verdict"]
 
     # the packaged 5x5 grid is not the run's grid
-    r = _cli(["bench", "routing", "--run", str(run), "--episodes", "1", "--out", str(out)])
+    r = run_cli("bench", "routing", "--run", str(run), "--episodes", "1", "--out", str(out))
     assert r.returncode == 2 and "grid.hash" in r.stderr
