@@ -150,7 +150,14 @@ def test_fetch_variants_placed_like_upstream_fetch(make):
                 cubes.append((agent, float(u.obj.pose.p[0, 0]), u.fetch_workspace_dx))
                 if agent == "a2":
                     np.testing.assert_allclose(u.agent.robot.pose.p[0].numpy(), ref_p, atol=1e-5)
-                    np.testing.assert_allclose(u.agent.robot.get_qpos()[0].numpy(), ref_q, atol=1e-4)
+                    # upstream's rest pose, clipped into a2's narrowed bounds (its wrist flex tops out at 0.95)
+                    names = [j.name for j in u.agent.robot.get_active_joints()]
+                    want = ref_q.copy()
+                    for joint, (low, high) in GRID.agents["a2"].joint_limits.items():
+                        i = names.index(joint)
+                        want[i] = np.clip(want[i], low, high)
+                    assert not np.allclose(want, ref_q)  # the clipping is exercised
+                    np.testing.assert_allclose(u.agent.robot.get_qpos()[0].numpy(), want, atol=1e-4)
         finally:
             e.close()
     for agent, x, dx in cubes:
