@@ -469,6 +469,7 @@ def _imports_frozen_for_gc() -> Iterator[None]:
         gc.unfreeze()
 
 
+@_imports_frozen_for_gc()
 def _run_chunk(
     grid: Grid,
     agent: str,
@@ -479,21 +480,7 @@ def _run_chunk(
     needed: int,
     on_episode: Callable[[bool], None],
 ) -> dict:
-    """Collect one chunk in a fresh env; returns its progress record (files renamed into place)."""
-    with _imports_frozen_for_gc():
-        return _collect_chunk(grid, agent, env, paths, index, seeds, needed, on_episode)
-
-
-def _collect_chunk(
-    grid: Grid,
-    agent: str,
-    env: str,
-    paths: CellPaths,
-    index: int,
-    seeds: range,
-    needed: int,
-    on_episode: Callable[[bool], None],
-) -> dict:
+    """Collect one chunk in a fresh env, imports frozen for gc; returns its progress record (files renamed in place)."""
     # Imports are a per-process cost (a worker pays them once for all its cells), so they stay outside the
     # timed span; ``git`` is the one RecordEpisode imports lazily (``get_commit_info`` in its constructor).
     import git  # noqa: F401
