@@ -15,6 +15,7 @@ import typer
 
 from .errors import BenchError
 from .runtime import configure
+from .seeds import DEFAULT_RUN_SEEDS
 
 configure()
 
@@ -193,7 +194,7 @@ def sweep(
     protocol: str = typer.Option("canonical", "--protocol"),
     groups: str = typer.Option("all", "--groups"),
     methods: str = typer.Option("hpt,modp", "--methods"),
-    seeds: str = typer.Option("0,1,2", "--seeds"),
+    seeds: str = typer.Option(",".join(map(str, DEFAULT_RUN_SEEDS)), "--seeds"),
     workers: int = typer.Option(1, "--workers"),
     backend: str = typer.Option("local", "--backend", help="local | ray"),
     address: str = typer.Option(None, "--address", help="Ray cluster address (backend ray)."),

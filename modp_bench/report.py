@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from .errors import BenchError
+from .seeds import DEFAULT_RUN_SEEDS
 from .stats import (
     BOOTSTRAP_RESAMPLES,
     BOOTSTRAP_SEED,
@@ -516,7 +517,7 @@ def _expected(protocol_runs: Sequence[RunRecord], groups: Sequence[str]) -> dict
     seeds_of: dict[str, set[int]] = {}
     for r in protocol_runs:
         seeds_of.setdefault(r.method, set()).add(r.seed)
-    primary = set().union(*(seeds_of.get(m, set()) for m in PRIMARY_METHODS)) or {0, 1, 2}
+    primary = set(DEFAULT_RUN_SEEDS).union(*(seeds_of.get(m, set()) for m in PRIMARY_METHODS))
     ablation_groups = {r.group for r in protocol_runs if r.method in ABLATIONS}
     out: dict[tuple[str, str], set[int]] = {}
     for g in groups:

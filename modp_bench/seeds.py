@@ -8,6 +8,8 @@ DEMO_SEED_END = 999_999  # inclusive; collection retries further seeds inside th
 EVAL_SEED_START = 1_000_000
 MW_DEMO_SEED_START = 0
 MW_EVAL_SEED_START = 1_000_000
+# training seeds of the runs `modp-bench sweep` launches by default (and the report expects for hpt/modp)
+DEFAULT_RUN_SEEDS = (0, 1, 2)
 
 
 def demo_seeds(n: int, start: int = DEMO_SEED_START) -> range:

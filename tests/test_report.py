@@ -361,3 +361,19 @@ def test_metaworld_suite_is_dispatched(monkeypatch, tmp_path: Path):
     rp.report_cmd("metaworld", None, None)
     rp.report_cmd("metaworld", tmp_path / "r", tmp_path / "o")
     assert calls == [(Path("results/metaworld/runs"), Path("results/metaworld")), (tmp_path / "r", tmp_path / "o")]
+
+
+def test_seed0_only_leaderboard_asks_for_the_default_seeds(tmp_path: Path):
+    # a sweep that ran only --seeds 0 must still list seeds 1 and 2 of hpt and modp as missing
+    root = tmp_path / "runs"
+    write_run(root, "hpt", 0, HPT[0])
+    write_run(root, "modp", 0, {"a4:e4": (30, 21, 20), "a5:e5": (30, 9, 6)})
+    write_run(root, "oracle", 0, {"a4:e4": (30, 25, 20), "a5:e5": (30, 20, 16)})
+    out = tmp_path / "out"
+    run_report(root, out)
+    data = json.loads((out / "leaderboard.json").read_text())
+    missing = data["protocols"]["canonical"]["groups"]["cross-domain"]["missing"]
+    assert sorted((x["method"], x["seed"]) for x in missing) == [("hpt", 1), ("hpt", 2), ("modp", 1), ("modp", 2)]
+    md = (out / "leaderboard.md").read_text()
+    assert f"`modp-bench run --method hpt --group cross-domain --protocol canonical --seed 2 --out {root}`" in md
+    assert "--method oracle --group cross-domain --protocol canonical --seed 1" not in md
