@@ -229,21 +229,42 @@ def needs_hpt(method: str) -> bool:
     return method == "modp" or method.startswith("modp-")
 
 
-def stale_reason(spec: RunSpec, metrics: Mapping[str, Any], splits_dir: Path = Path("splits")) -> str | None:
-    """Why a complete run no longer matches the packaged grid / the current split file (None: it does, or the
-    split cannot be loaded here, e.g. another suite)."""
+def current_hashes(protocol: str, group: str, splits_dir: Path = Path("splits")) -> tuple[str, str] | None:
+    """(grid hash, split hash) of the packaged grid and the current split file; None if the split cannot be
+    loaded here (e.g. another suite)."""
     try:
         from .grid.config import load_grid
         from .splits import load_split, split_path
 
         grid = load_grid()
-        split = load_split(split_path(splits_dir, spec.protocol, spec.group), grid)
+        split = load_split(split_path(splits_dir, protocol, group), grid)
     except (BenchError, OSError):
         return None
-    if metrics.get("grid_hash") not in (None, grid.hash()):
-        return f"grid hash {metrics['grid_hash']} != {grid.hash()}"
-    if metrics.get("split_hash") not in (None, split.split_hash()):
-        return f"split hash {metrics['split_hash']} != {split.split_hash()}"
+    return grid.hash(), split.split_hash()
+
+
+def stale_reason(
+    spec: RunSpec,
+    metrics: Mapping[str, Any],
+    splits_dir: Path = Path("splits"),
+    cache: dict[tuple[str, str], tuple[str, str] | None] | None = None,
+) -> str | None:
+    """Why a complete run no longer matches the packaged grid / the current split file (None: it does, or the
+    split cannot be loaded here). ``cache`` keeps the hashes per (protocol, group) across the runs of a plan."""
+    key = (spec.protocol, spec.group)
+    if cache is None or key not in cache:
+        hashes = current_hashes(spec.protocol, spec.group, splits_dir)
+        if cache is None:
+            cache = {}
+        cache[key] = hashes
+    hashes = cache[key]
+    if hashes is None:
+        return None
+    grid_hash, split_hash = hashes
+    if metrics.get("grid_hash") not in (None, grid_hash):
+        return f"grid hash {metrics['grid_hash']} != {grid_hash}"
+    if metrics.get("split_hash") not in (None, split_hash):
+        return f"split hash {metrics['split_hash']} != {split_hash}"
     return None
 
 
@@ -261,6 +282,7 @@ def plan(
     """Jobs in queue order (seed-major, hpt first), completed runs marked ``skipped``, dependencies set."""
     order = sorted(methods, key=lambda m: (m != "hpt", methods.index(m)))
     jobs: list[Job] = []
+    hashes: dict[tuple[str, str], tuple[str, str] | None] = {}
     for seed in seeds:
         for group in groups:
             hpt_job: Job | None = None
@@ -277,7 +299,7 @@ def plan(
                     if eps and eps != {episodes}:
                         diffs.append(f"episodes {sorted(eps)}")
                     job.message = "complete already" + (f" ({', '.join(diffs)} != requested)" if diffs else "")
-                    stale = stale_reason(spec, m)
+                    stale = stale_reason(spec, m, cache=hashes)
                     if stale:  # never skip (and so later report) a run of another grid or split as if current
                         job.status = "failed"
                         job.message = f"stale run ({stale}): delete {spec.run_dir} to rerun it"

@@ -303,3 +303,20 @@ def test_plan_never_skips_a_complete_run_of_another_grid(tmp_path: Path, monkeyp
         jobs[0].status == "failed" and f"grid hash {'0' * 12} != " in jobs[0].message and str(stale) in jobs[0].message
     )
     assert jobs[1].status == "queued"
+
+
+def test_plan_loads_the_grid_and_split_once_per_group(tmp_path: Path, monkeypatch):
+    from modp_bench.runtime import REPO_ROOT
+
+    monkeypatch.chdir(REPO_ROOT)
+    out = tmp_path / "runs"
+    for seed in (0, 1, 2):
+        d = out / "canonical" / "cross-domain" / "hpt" / f"seed{seed}"
+        d.mkdir(parents=True)
+        (d / "metrics.json").write_text(json.dumps({"complete": True, "profile": "quick", "split_hash": "f" * 12}))
+    calls = []
+    real = sw.current_hashes
+    monkeypatch.setattr(sw, "current_hashes", lambda *a, **k: calls.append(a) or real(*a, **k))
+    jobs = sw.plan("canonical", ["cross-domain"], ["hpt"], [0, 1, 2], "quick", 30, out, {}, sw.run_argv)
+    assert [j.status for j in jobs] == ["failed"] * 3 and all("split hash ffffffffffff != " in j.message for j in jobs)
+    assert len(calls) == 1
