@@ -316,3 +316,20 @@ def test_append_all_matches_record_episodes_step_by_step_appends():
         assert got["a"][k].dtype == want["a"][k].dtype and np.array_equal(got["a"][k], want["a"][k])
     assert got["act"].dtype == want["act"].dtype and np.array_equal(got["act"], want["act"])
     assert _append_all(np.zeros((1, 1)), [np.ones((1, 1)), None]) is None
+
+
+@pytest.mark.sim
+def test_the_process_warm_up_changes_no_trajectory(tmp_path, monkeypatch):
+    # the throwaway env built before a process's first chunk is outside the timed span and must leave the
+    # demonstrations byte-identical (docs/experts.md, "Throughput")
+    import modp_bench.data.collect as col
+
+    monkeypatch.setattr(col, "_PROCESS_WARMED", True)  # as in a process that has warmed up already
+    cold = _collect(tmp_path / "without")
+    monkeypatch.setattr(col, "_PROCESS_WARMED", False)
+    warm = _collect(tmp_path / "with")
+    assert cold[0].warmup_cpu_s == 0.0 and warm[0].warmup_cpu_s > 0.0 and col._PROCESS_WARMED
+    assert _h5_digest(tmp_path / "with" / "a5_e4.h5") == _h5_digest(tmp_path / "without" / "a5_e4.h5")
+    timing = json.loads((tmp_path / "with" / "a5_e4.json").read_text())["modp"]["timing"]
+    assert timing["process_warmup_cpu_s"] == pytest.approx(warm[0].warmup_cpu_s, abs=1e-3)
+    assert json.loads((tmp_path / "without" / "a5_e4.json").read_text())["modp"]["timing"]["process_warmup_cpu_s"] == 0

@@ -84,6 +84,7 @@ class CellResult:
     raw_reset_cpu_s: float = 0.0  # CPU time of the probes' resets
     raw_episodes: int = 0
     expert_s: float = 0.0  # CPU seconds in Expert.act
+    warmup_cpu_s: float = 0.0  # the process's one-time env warm-up paid before this cell (not in cpu_s)
     discarded_seeds: list[int] = field(default_factory=list)
 
     @property
@@ -469,6 +470,30 @@ def _imports_frozen_for_gc() -> Iterator[None]:
         gc.unfreeze()
 
 
+_PROCESS_WARMED = False
+
+
+def _warm_up_process(grid: Grid, agent: str, env: str) -> float:
+    """Build, reset and close one env of the cell before this process's first timed chunk; its CPU seconds.
+
+    The first env a process builds pays SAPIEN's one-time renderer and mesh-cache set-up (0.35-0.5 CPU s here,
+    against ~0.07 s for every later build). Like the imports it is a per-process cost, paid once by a worker for
+    all its cells, so it stays outside every cell's timed span (and is reported as ``process_warmup_cpu_s``).
+    The throwaway env is its own scene: the chunks' trajectories are byte-identical with or without it (tested).
+    """
+    global _PROCESS_WARMED
+    if _PROCESS_WARMED:
+        return 0.0
+    from ..grid.make import make_cell_env
+
+    c0 = time.process_time()
+    e = make_cell_env(grid, agent, env, reward_mode=REWARD_MODE)
+    e.reset(seed=DEMO_SEED_START)
+    e.close()
+    _PROCESS_WARMED = True
+    return time.process_time() - c0
+
+
 @_imports_frozen_for_gc()
 def _run_chunk(
     grid: Grid,
@@ -629,6 +654,8 @@ def collect_cell(
         if report:
             report(key, {"total": n, **live})
 
+    if kept < n:
+        progress["warmup_cpu_s"] = progress.get("warmup_cpu_s", 0.0) + round(_warm_up_process(grid, agent, env), 4)
     done_chunks = 0
     while kept < n:
         tried = sum(c["seeds"][1] - c["seeds"][0] for c in progress["chunks"])
@@ -684,6 +711,7 @@ def _commit(grid: Grid, agent: str, env: str, paths: CellPaths, progress: dict) 
         res.raw_cpu_s += c["raw_cpu_s"]
         res.raw_reset_cpu_s += c["raw_reset_cpu_s"]
         res.raw_episodes += c["raw_episodes"]
+    res.warmup_cpu_s = float(progress.get("warmup_cpu_s", 0.0))
     res.episodes = len(meta["episodes"])
     spec = grid.envs[env]
     meta["modp"] = {
@@ -717,6 +745,7 @@ def _commit(grid: Grid, agent: str, env: str, paths: CellPaths, progress: dict) 
             "expert_cpu_s": round(res.expert_s, 3),
             "build_cpu_s": round(sum(c["build_cpu_s"] for c in progress["chunks"]), 3),
             "flush_cpu_s": round(sum(c["flush_cpu_s"] for c in progress["chunks"]), 3),
+            "process_warmup_cpu_s": round(res.warmup_cpu_s, 3),
         },
         "provenance": provenance(),
     }
@@ -865,6 +894,12 @@ def _print_summary(console: Any, results: list[CellResult], n: int, out: Path) -
             f"wall clock per worker {tot.wall_steps_per_s:.0f} vs {tot.raw_wall_steps_per_s:.0f} steps/s "
             f"(swings with the machine's load)"
         )
+        warm = sum(r.warmup_cpu_s for r in done)
+        if warm:
+            console.print(
+                f"one-time env warm-up of the worker process(es): {warm:.2f} CPU s, before the first cell "
+                "(per process, like the imports; not in the collection rate)"
+            )
 
 
 __all__ = ["CHUNK_SIZE", "DEFAULT_EPISODES", "DEFAULT_OUT", "CellResult", "collect_cell", "collect_cmd", "inspect_cell"]
