@@ -333,3 +333,19 @@ def test_the_process_warm_up_changes_no_trajectory(tmp_path, monkeypatch):
     timing = json.loads((tmp_path / "with" / "a5_e4.json").read_text())["modp"]["timing"]
     assert timing["process_warmup_cpu_s"] == pytest.approx(warm[0].warmup_cpu_s, abs=1e-3)
     assert json.loads((tmp_path / "without" / "a5_e4.json").read_text())["modp"]["timing"]["process_warmup_cpu_s"] == 0
+
+
+def test_raw_probe_replays_evenly_spaced_episodes_up_to_the_minimum_steps():
+    from modp_bench.data.collect import RAW_PROBE_MIN_STEPS, probe_episodes
+
+    def eps(n: int, steps: int) -> list:
+        return [(s, [np.zeros(7)] * steps) for s in range(n)]
+
+    assert probe_episodes([]) == []
+    short = probe_episodes(eps(50, 20))  # PushCube-like: 300 / 20 -> 15 episodes, first and last included
+    seeds = [s for s, _ in short]
+    assert len(seeds) == 15 and seeds[0] == 0 and seeds[-1] == 49 and seeds == sorted(set(seeds))
+    assert sum(len(a) for _, a in short) >= RAW_PROBE_MIN_STEPS
+    assert [s for s, _ in probe_episodes(eps(50, 400))] == [0, 49]  # long episodes: two are enough
+    assert [s for s, _ in probe_episodes(eps(3, 20))] == [0, 1, 2]  # fewer steps than the minimum: all
+    assert [s for s, _ in probe_episodes(eps(1, 20))] == [0]

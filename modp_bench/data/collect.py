@@ -21,11 +21,11 @@ state is read straight from SAPIEN instead of through ``get_state_dict()``'s bat
 against it after every reset and once in motion per env), steps are buffered in lists and concatenated once per
 episode, and the imports are exempted from garbage collection while a chunk runs (``_imports_frozen_for_gc``).
 
-Throughput: after each chunk its first and last kept episodes are replayed open loop in the same env (no
-expert, no recording) to time the raw simulator step rate of that env and control mode; the summary prints the
-collection rate (every simulated step, kept or discarded, over the chunk's whole span: env build, resets,
-expert, recording, writing) next to it, both per CPU second of the worker (robust to other jobs on a shared
-machine) and per wall-clock second.
+Throughput: after each chunk some of its kept episodes (``probe_episodes``: evenly spaced, at least
+``RAW_PROBE_MIN_STEPS`` steps) are replayed open loop in the same env (no expert, no recording) to time the
+raw simulator step rate of that env and control mode; the summary prints the collection rate (every simulated
+step, kept or discarded, over the chunk's whole span: env build, resets, expert, recording, writing) next to
+it, both per CPU second of the worker (robust to other jobs on a shared machine) and per wall-clock second.
 """
 
 from __future__ import annotations
@@ -534,8 +534,7 @@ def _run_chunk(
     expert = expert_for(grid, agent, env)
     build_cpu = time.process_time() - c0
     kept, discarded, steps, tried, expert_s, flush_cpu = [], [], 0, 0, 0.0, 0.0
-    first: tuple[int, list[np.ndarray]] | None = None
-    last: tuple[int, list[np.ndarray]] | None = None
+    kept_actions: list[tuple[int, list[np.ndarray]]] = []
     with _json_written_at_close():
         for seed in seeds:
             if len(kept) >= needed:
@@ -549,10 +548,10 @@ def _run_chunk(
             expert_s += res.expert_s
             (kept if res.success else discarded).append(seed)
             if res.success:
-                first, last = first or (seed, res.actions), (seed, res.actions)
+                kept_actions.append((seed, res.actions))
             on_episode(res.success)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    probes = [p for p in (first, last if last is not first else None) if p is not None]
+    probes = probe_episodes(kept_actions)
 
     raw_steps, raw_wall, raw_cpu, raw_reset_cpu = _probe_raw_rate(rec.env, probes)
     t1, c1 = time.perf_counter(), time.process_time()
@@ -577,6 +576,22 @@ def _run_chunk(
         "raw_reset_cpu_s": round(raw_reset_cpu, 4),
         "raw_episodes": len(probes),
     }
+
+
+#: The raw-rate probe replays kept episodes until it has at least this many steps (all of them if fewer).
+RAW_PROBE_MIN_STEPS = 300
+
+
+def probe_episodes(kept: list[tuple[int, list[np.ndarray]]]) -> list[tuple[int, list[np.ndarray]]]:
+    """The kept episodes the raw-rate probe replays: evenly spaced over the chunk, first and last included,
+    as few as give ``RAW_PROBE_MIN_STEPS`` steps. (Two episodes, as before session 3, were ~40 steps on
+    PushCube: under load the probe's rate then swung by +-10 %, more than the margin it is compared with.)"""
+    if not kept:
+        return []
+    mean_steps = sum(len(a) for _, a in kept) / len(kept)
+    count = min(len(kept), max(2, int(np.ceil(RAW_PROBE_MIN_STEPS / max(mean_steps, 1.0)))))
+    idx = sorted({int(round(i)) for i in np.linspace(0, len(kept) - 1, count)})
+    return [kept[i] for i in idx]
 
 
 def _probe_raw_rate(env: Any, episodes: list[tuple[int, list[np.ndarray]]]) -> tuple[int, float, float, float]:
