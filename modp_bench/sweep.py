@@ -25,9 +25,11 @@ from __future__ import annotations
 import json
 import os
 import shlex
+import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
@@ -522,6 +524,10 @@ def _append_record(path: Path, record: Mapping[str, Any]) -> None:
         fh.write(json.dumps(record) + "\n")
 
 
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def sweep_cmd(
     protocol: str,
     groups: str,
@@ -583,9 +589,16 @@ def sweep_cmd(
     be = LocalBackend(workers, Path.cwd()) if backend == "local" else RayBackend(address, Path.cwd())
     t0 = time.time()
     started = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    # `kill <sweep>` (SIGTERM) stops it as Ctrl-C does: the runs are terminated and the record is written.
+    # Without this the sweep would die at once and leave its runs going on unsupervised.
+    on_term = None
+    if threading.current_thread() is threading.main_thread():
+        on_term = signal.signal(signal.SIGTERM, _interrupt)
     try:
         finished = run_jobs(jobs, be, workers, console, title, refresh_s)
     finally:
+        if on_term is not None:
+            signal.signal(signal.SIGTERM, on_term)
         be.close()
         wall = time.time() - t0
     record = {

@@ -320,3 +320,41 @@ def test_plan_loads_the_grid_and_split_once_per_group(tmp_path: Path, monkeypatc
     jobs = sw.plan("canonical", ["cross-domain"], ["hpt"], [0, 1, 2], "quick", 30, out, {}, sw.run_argv)
     assert [j.status for j in jobs] == ["failed"] * 3 and all("split hash ffffffffffff != " in j.message for j in jobs)
     assert len(calls) == 1
+
+
+def test_sigterm_stops_the_sweep_its_runs_and_writes_the_record(tmp_path: Path):
+    # `kill <sweep>` must behave as Ctrl-C: runs terminated, record written, exit status 130
+    import os
+    import signal
+    import subprocess
+    import time
+
+    pids = tmp_path / "pids"
+    pids.mkdir()
+    sleeper = tmp_path / "sleeper.py"
+    sleeper.write_text(
+        f"import os, sys, time\nopen(os.path.join({str(pids)!r}, str(os.getpid())), 'w').close()\ntime.sleep(120)\n"
+    )
+    out = tmp_path / "runs"
+    driver = tmp_path / "driver.py"
+    driver.write_text(
+        "import sys\nfrom pathlib import Path\nfrom modp_bench import sweep as sw\n"
+        f"build = lambda spec: [sys.executable, {str(sleeper)!r}]\n"
+        "sys.exit(sw.sweep_cmd('canonical', 'cross-domain', 'hpt', '0,1', 2, 'local', None, 'quick', 4,\n"
+        f"    Path({str(out)!r}), {{}}, argv_builder=build, refresh_s=0.05))\n"
+    )
+    from modp_bench.runtime import REPO_ROOT
+
+    proc = subprocess.Popen([sys.executable, str(driver)], cwd=REPO_ROOT, stdout=subprocess.DEVNULL)
+    deadline = time.time() + 60
+    while len(list(pids.iterdir())) < 2 and time.time() < deadline:
+        time.sleep(0.1)
+    children = [int(p.name) for p in pids.iterdir()]
+    assert len(children) == 2, "the two runs never started"
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=60) == 130
+    for pid in children:  # terminated, not left running
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+    record = json.loads((out / "canonical" / "sweeps.jsonl").read_text().splitlines()[-1])
+    assert record["interrupted"] is True
