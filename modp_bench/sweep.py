@@ -253,12 +253,10 @@ def stale_reason(
 ) -> str | None:
     """Why a complete run no longer matches the packaged grid / the current split file (None: it does, or the
     split cannot be loaded here). ``cache`` keeps the hashes per (protocol, group) across the runs of a plan."""
+    cache = {} if cache is None else cache
     key = (spec.protocol, spec.group)
-    if cache is None or key not in cache:
-        hashes = current_hashes(spec.protocol, spec.group, splits_dir)
-        if cache is None:
-            cache = {}
-        cache[key] = hashes
+    if key not in cache:
+        cache[key] = current_hashes(spec.protocol, spec.group, splits_dir)
     hashes = cache[key]
     if hashes is None:
         return None
