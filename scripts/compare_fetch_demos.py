@@ -26,11 +26,8 @@ from modp_bench.provenance import collect, markdown_footer
 FETCH_VARIANTS = ("a1", "a2", "a3")
 
 
-def identical_episodes(demos: Path, agent_a: str, agent_b: str, env: str) -> tuple[int, int]:
-    """(seeds whose actions are bitwise equal, seeds both cells demonstrated)."""
-    grid = load_grid()
-    a = {ep.seed: ep.actions for ep in load_cell_episodes(demos, agent_a, env, grid)}
-    b = {ep.seed: ep.actions for ep in load_cell_episodes(demos, agent_b, env, grid)}
+def identical_episodes(a: dict[int, np.ndarray], b: dict[int, np.ndarray]) -> tuple[int, int]:
+    """(seeds whose actions are bitwise equal, seeds both cells demonstrated); a, b: demo seed -> actions."""
     common = sorted(set(a) & set(b))
     same = sum(1 for s in common if a[s].shape == b[s].shape and np.array_equal(a[s], b[s]))
     return same, len(common)
@@ -40,18 +37,21 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--demos", type=Path, default=Path("data/demos"))
     args = parser.parse_args(argv)
-    envs = list(load_grid().envs)
-    lines = ["| pair | " + " | ".join(envs) + " |", "|---|" + "---|" * len(envs)]
-    try:
-        for x, y in itertools.combinations(FETCH_VARIANTS, 2):
-            row = []
-            for env in envs:
-                same, n = identical_episodes(args.demos, x, y, env)
-                row.append(f"{same}/{n}")
-            lines.append(f"| {x} = {y} | " + " | ".join(row) + " |")
+    grid = load_grid()
+    envs = list(grid.envs)
+    try:  # each cell is read once; every pair of variants is compared from these
+        actions = {
+            (agent, env): {ep.seed: ep.actions for ep in load_cell_episodes(args.demos, agent, env, grid)}
+            for agent in FETCH_VARIANTS
+            for env in envs
+        }
     except BenchError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    lines = ["| pair | " + " | ".join(envs) + " |", "|---|" + "---|" * len(envs)]
+    for x, y in itertools.combinations(FETCH_VARIANTS, 2):
+        row = ["{}/{}".format(*identical_episodes(actions[(x, env)], actions[(y, env)])) for env in envs]
+        lines.append(f"| {x} = {y} | " + " | ".join(row) + " |")
     prov = collect(" ".join(["python scripts/compare_fetch_demos.py", *(sys.argv[1:] if argv is None else argv)]))
     print(f"Identical demonstration episodes (bitwise-equal actions, same demo seed) in {args.demos}:\n")
     print("\n".join(lines))
