@@ -476,8 +476,8 @@ _PROCESS_WARMED = False
 def _warm_up_process(grid: Grid, agent: str, env: str) -> float:
     """Build, reset and close one env of the cell before this process's first timed chunk; its CPU seconds.
 
-    The first env a process builds pays SAPIEN's one-time renderer and mesh-cache set-up (0.35-0.5 CPU s here,
-    against ~0.07 s for every later build). Like the imports it is a per-process cost, paid once by a worker for
+    The first env a process builds pays SAPIEN's one-time renderer and mesh-cache set-up (0.35-0.8 CPU s here,
+    against ~0.1 s for every later build). Like the imports it is a per-process cost, paid once by a worker for
     all its cells, so it stays outside every cell's timed span (and is reported as ``process_warmup_cpu_s``).
     The throwaway env is its own scene: the chunks' trajectories are byte-identical with or without it (tested).
     """
@@ -584,8 +584,8 @@ RAW_PROBE_MIN_STEPS = 300
 
 def probe_episodes(kept: list[tuple[int, list[np.ndarray]]]) -> list[tuple[int, list[np.ndarray]]]:
     """The kept episodes the raw-rate probe replays: evenly spaced over the chunk, first and last included,
-    as few as give ``RAW_PROBE_MIN_STEPS`` steps. (Two episodes, as before session 3, were ~40 steps on
-    PushCube: under load the probe's rate then swung by +-10 %, more than the margin it is compared with.)"""
+    as few as give ``RAW_PROBE_MIN_STEPS`` steps. (The first and last alone are ~40 steps on PushCube: under
+    load their rate swung by +-10 %, more than the margin it is compared with.)"""
     if not kept:
         return []
     mean_steps = sum(len(a) for _, a in kept) / len(kept)
