@@ -8,6 +8,12 @@ policy: modp
 base_method: hpt
 description: MoDP -- agent/env prototypes (AEPD), masked policy prototypes (PPD), prototype routing (DPR)
 
+train:
+  # Fine-tuning steps on top of pi_base's 2500 (quick profile). 1000, not hpt's 2500: the canonical sweep must
+  # fit 2.5 h on a 2-core CPU (issue 6; at 2500 it took ~3 h 10 min), and fewer extra steps shrink the
+  # extra-training confound measured in docs/method.md. --steps N still sets both pi_base and MoDP to N.
+  steps: 1000
+
 modp:
   num_prototypes: 6        # K_alpha = K_eps (Sec. 5.1); 36 policy prototypes
   proto_dim: 64            # d_alpha = d_eps (Sec. 5.1)

@@ -81,6 +81,14 @@ def test_method_resolution_profiles_and_overrides() -> None:
 
 
 # -- the run folder and the resumable evaluation file (no simulator) ----------------------------------------------
+def test_modp_fine_tunes_fewer_steps_than_its_base_unless_steps_is_given() -> None:
+    """Quick profile: pi_base trains 2500 steps, MoDP (and every ablation) 1000 on top; --steps sets both."""
+    assert resolve_method("hpt", "quick")[0]["train"]["steps"] == 2500
+    for method in ("modp", "modp-no-aepd-loss", "modp-no-policy-prototypes", "modp-no-agent-env-prototypes"):
+        assert resolve_method(method, "quick")[0]["train"]["steps"] == 1000, method
+        assert resolve_method(method, "quick", steps=9)[0]["train"]["steps"] == 9, method
+
+
 def test_run_folder_config_check_and_completion(tmp_path: Path) -> None:
     from modp_bench.run import check_saved_config, complete_metrics, write_config, write_metrics
 
