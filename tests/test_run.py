@@ -80,7 +80,6 @@ def test_method_resolution_profiles_and_overrides() -> None:
         resolve_method("hpt", "quick", overrides={"model_size": "huge"})
 
 
-# -- the run folder and the resumable evaluation file (no simulator) ----------------------------------------------
 def test_modp_fine_tunes_fewer_steps_than_its_base_unless_steps_is_given() -> None:
     """Quick profile: pi_base trains 2500 steps, MoDP (and every ablation) 1000 on top; --steps sets both."""
     assert resolve_method("hpt", "quick")[0]["train"]["steps"] == 2500
@@ -89,6 +88,7 @@ def test_modp_fine_tunes_fewer_steps_than_its_base_unless_steps_is_given() -> No
         assert resolve_method(method, "quick", steps=9)[0]["train"]["steps"] == 9, method
 
 
+# -- the run folder and the resumable evaluation file (no simulator) ----------------------------------------------
 def test_run_folder_config_check_and_completion(tmp_path: Path) -> None:
     from modp_bench.run import check_saved_config, complete_metrics, write_config, write_metrics
 
