@@ -5,6 +5,7 @@ policy: expert
 description: scripted expert with privileged state (no training)
 eval:
   episodes: 30
+  seeds: evaluation      # evaluation | selection (disjoint seeds for choosing settings, docs/interface.md)
   stop_at_success: false
   cells: all
 profiles:

@@ -4,6 +4,7 @@ method: hpt
 policy: hpt
 description: HPT -- stems keyed by agent and env, shared pre-LN trunk, per-agent action-chunk heads
 train_on_test: false
+interface: shared          # observation / action interface: per-agent | shared (docs/interface.md)
 
 model_size: default
 model_sizes:
@@ -17,7 +18,8 @@ model_sizes:
 
 train:
   steps: 2500
-  batch_size: 80          # split evenly over the training cells: 4 per cell with 20 cells
+  batch_size: 80          # used only when batch_per_cell is 0: split evenly over the training cells
+  batch_per_cell: 32      # samples per training cell per step (docs/training.md, "Recipe")
   lr: 2.0e-3
   lr_floor: 1.0e-5
   warmup_steps: 100
@@ -32,6 +34,7 @@ data:
 
 eval:
   episodes: 30
+  seeds: evaluation      # evaluation | selection (disjoint seeds for choosing settings, docs/interface.md)
   stop_at_success: false  # run to the time limit so success_at_end is meaningful
   parallel_envs: 10       # envs of a cell stepped in lockstep: one policy forward for all (CPU time)
   cells: all              # or a subset of the split's test cells, e.g. a4:e5

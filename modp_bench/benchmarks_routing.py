@@ -130,7 +130,7 @@ def load_modp_run(run_dir: Path, device: torch.device | str = "cpu") -> dict[str
     if int(ckpt.get("step", -1)) < steps:
         raise BenchError(f"checkpoint at step {ckpt.get('step')} of {steps}", ckpt_path, "step")
     try:
-        base = build_hpt(extra["model"], tuple(extra["dims"]), ckpt_path)
+        base = build_hpt(extra["model"], tuple(extra["dims"]), ckpt_path, extra.get("sharing"))
         policy = MoDPPolicy.from_base(base, modp_cfg)
         policy.load_state_dict(ckpt["model"])
         normalizers = Normalizers.from_state_dict(ckpt["normalizers"])
@@ -238,6 +238,7 @@ def bench_routing(
     """Evaluate a trained MoDP run with its trained top-k routing and with the exact mixture; write the bar."""
     from .evaluate import PolicyActor, evaluate
     from .grid.config import DEFAULT_GRID, cell_key, load_grid
+    from .interface import get_interface
     from .run import resolve_device
 
     console = console or Console()
@@ -260,6 +261,7 @@ def bench_routing(
             "grid.hash",
         )
     cells = grid.parse_cells(",".join(cfg["eval_cells"]), where=f"{run_dir / 'config.yaml'}: eval_cells")
+    interface = get_interface(str(cfg.get("interface", "per-agent")), grid, str(run_dir / "config.yaml"))
     ev = cfg["eval"]
     stop, parallel = bool(ev.get("stop_at_success", False)), int(ev.get("parallel_envs", 1))
     key = {
@@ -305,7 +307,9 @@ def bench_routing(
 
             def make(a: str, e: str, record: list = record) -> PolicyActor:
                 try:
-                    return PolicyActor(policy, normalizers, a, e, device, record=record, record_cap=10**9)
+                    return PolicyActor(
+                        policy, normalizers, a, e, device, record=record, record_cap=10**9, interface=interface
+                    )
                 except KeyError as exc:
                     raise BenchError(str(exc.args[0]), run_dir / "checkpoint.pt", f"cell {cell_key(a, e)}") from None
 

@@ -52,8 +52,9 @@ def _flag(x: Any) -> bool:
 
 
 class PolicyActor:
-    """Runs a policy (docs/architecture.md, "Policies") in one cell: split and normalise the observation, take
-    the first action of the predicted chunk, de-normalise it, clip it to the action space."""
+    """Runs a policy (docs/architecture.md, "Policies") in one cell: split the observation (through
+    ``interface``, :mod:`modp_bench.interface`) and normalise it, take the first action of the predicted chunk,
+    de-normalise and decode it, clip it to the action space."""
 
     def __init__(
         self,
@@ -64,11 +65,22 @@ class PolicyActor:
         device: str | torch.device = "cpu",
         record: list | None = None,
         record_cap: int = 2000,
+        interface: Any = None,
     ) -> None:
         from .grid.make import split_obs
 
         normalizers.check(agent, env)
-        self.split_obs = split_obs
+        self.interface = interface
+        if interface is None:
+            self.split_obs = split_obs
+        else:
+            from .interface import obs_arrays
+
+            def encode(obs: Any) -> tuple[np.ndarray, np.ndarray]:
+                a, e = interface.encode_obs(obs_arrays(obs), agent, env)
+                return a[0], e[0]
+
+            self.split_obs = encode
         self.policy, self.agent, self.env = policy.eval(), agent, env
         self.device = torch.device(device)
         self.na = normalizers.agent_obs[agent]
@@ -96,6 +108,8 @@ class PolicyActor:
             self.record_left -= min(self.record_left, a.shape[0])
         chunk = self.policy(a, e, self.agent, self.env)  # [B, H, A] normalised
         actions = self.nact.denormalize(chunk[:, 0].float().cpu()).numpy()
+        if self.interface is not None:
+            actions = self.interface.decode_actions(actions, self.agent)
         return list(np.clip(actions, self.low, self.high).astype(np.float32))
 
 
@@ -193,13 +207,15 @@ def evaluate(
     run_dir: str | Path | None = None,
     progress: bool = True,
     console: Console | None = None,
+    seed_set: str = "evaluation",
 ) -> tuple[dict[str, dict[str, Any]], float]:
     """Evaluate every cell; returns ``({"a4:e5": summary, ...}, eval_seconds)``.
 
     ``parallel_envs`` > 1 steps that many envs of a cell in lockstep for an actor with ``act_batch`` (a policy:
     one forward for all of them); the scripted experts run one env. With ``run_dir``, each finished cell is
     saved to ``eval_cells.json`` and a rerun skips it (resumable; episodes are deterministic given the seed and
-    ``parallel_envs``, so the result is the same).
+    ``parallel_envs``, so the result is the same). ``seed_set`` picks the evaluation or the selection
+    episodes (:mod:`modp_bench.seeds`).
     """
     from .experts.core import quiet_maniskill
     from .grid.make import make_cell_env
@@ -207,8 +223,9 @@ def evaluate(
     quiet_maniskill()  # ManiSkill warns on every env build (no CUDA render device, actor poses) under the bar
     partial_path = Path(run_dir) / EVAL_PARTIAL if run_dir is not None else None
     settings = {"episodes": episodes, "stop_at_success": stop_at_success, "parallel_envs": parallel_envs}
-    done = load_partial(partial_path, settings) if partial_path is not None else {}
-    seeds = list(eval_seeds(episodes))
+    settings["seed_set"] = seed_set
+    done = load_partial(partial_path, settings, {"seed_set": "evaluation"}) if partial_path is not None else {}
+    seeds = list(eval_seeds(episodes, seed_set))
     results: dict[str, dict[str, Any]] = {}
     eval_s = float(sum(v.get("wall_s", 0.0) for v in done.values()))
     bar = Progress(

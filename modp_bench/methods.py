@@ -4,7 +4,8 @@
 A method file (docs/training.md, "Method files")::
 
     method: hpt              # must equal the file name
-    policy: hpt              # hpt | modp | expert: which code trains / acts
+    policy: hpt              # hpt | mlp | modp | expert: which code trains / acts (modp_bench/policies.py)
+    interface: shared        # observation / action interface (modp_bench/interface.py): per-agent | shared
     extends: hpt             # optional: deep-merge this file over another method's file
     train_on_test: false     # oracle: add the held-out cells to the training cells
     model_size: default      # a key of model_sizes
@@ -31,7 +32,7 @@ from .grid.config import load_yaml
 from .runtime import REPO_ROOT
 
 BASELINES_DIR = REPO_ROOT / "baselines"
-POLICIES = ("hpt", "modp", "expert")
+POLICIES = ("hpt", "mlp", "modp", "expert")
 #: Keys of a method file that are not part of the resolved config.
 _META = ("profiles", "model_sizes", "extends", "description")
 

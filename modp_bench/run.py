@@ -152,25 +152,23 @@ def check_demos(demos: Path, cells: list[Cell], grid: Grid, grid_path: Path | No
         )
 
 
-def load_demos(demos: Path, cells: list[Cell], grid: Grid, grid_path: Path | None = None) -> dict[Cell, list]:
-    """Episodes of every cell (:func:`modp_bench.data.store.load_cell_episodes`, checked against ``grid``)."""
+def load_demos(
+    demos: Path, cells: list[Cell], grid: Grid, grid_path: Path | None = None, interface: Any = None
+) -> dict[Cell, list]:
+    """Episodes of every cell (:func:`modp_bench.data.store.load_cell_episodes`, checked against ``grid``), the
+    observations split by ``interface``."""
     check_demos(demos, cells, grid, grid_path)
     from .data.store import load_cell_episodes
 
-    return {c: load_cell_episodes(demos, c[0], c[1], grid) for c in cells}
+    return {c: load_cell_episodes(demos, c[0], c[1], grid, interface) for c in cells}
 
 
 # -- policies -------------------------------------------------------------------------------------------------
-def build_hpt(model: dict[str, Any], dims: tuple[dict, dict, dict], file: Path | None = None):
-    from dataclasses import fields
+def build_hpt(model: dict[str, Any], dims: tuple[dict, dict, dict], file: Path | None = None, sharing=None):
+    """An HPT policy (:func:`modp_bench.policies.build_policy_model`)."""
+    from .policies import build_policy_model
 
-    from .models.hpt import HPTPolicy, ModelConfig
-
-    known = {f.name for f in fields(ModelConfig)}
-    unknown = sorted(set(model) - known)
-    if unknown:
-        raise BenchError(f"unknown model option(s) {unknown} (known: {', '.join(sorted(known))})", file, "model")
-    return HPTPolicy(ModelConfig(**model), *dims)
+    return build_policy_model("hpt", model, dims, sharing, file)
 
 
 _HPT_RENAMES = (("norm_1.", "ln1."), ("norm_2.", "ln2."), ("mlp.fc1.", "fc1."), ("mlp.fc2.", "fc2."))
@@ -242,14 +240,18 @@ def load_pretrained_trunk(policy: torch.nn.Module, path: Path, console: Console)
 
 
 def policy_actor_factory(
-    policy: torch.nn.Module, normalizers: Normalizers, device: torch.device, record: list | None = None
+    policy: torch.nn.Module,
+    normalizers: Normalizers,
+    device: torch.device,
+    record: list | None = None,
+    interface: Any = None,
 ):
     """Actors for :func:`evaluate`; with ``record``, each appends the normalised inputs it sees (capped)."""
     from .evaluate import PolicyActor
 
     def make(agent: str, env: str):
         try:
-            return PolicyActor(policy, normalizers, agent, env, device, record=record)
+            return PolicyActor(policy, normalizers, agent, env, device, record=record, interface=interface)
         except KeyError as exc:
             raise BenchError(str(exc.args[0]), None, f"cell {cell_key(agent, env)}") from None
 
@@ -322,6 +324,17 @@ def run_cmd(
     cfg, method_file = resolve_method(method, profile, steps, episodes, overrides)
     grid = load_grid(grid_path)
     split = load_split(split_path(splits_dir, protocol, group), grid)
+    from .seeds import SEED_SETS
+
+    if str(cfg.get("eval", {}).get("seeds", "evaluation")) not in SEED_SETS:
+        raise BenchError(f"expected one of {', '.join(SEED_SETS)}", method_file, "eval.seeds")
+    interface = None
+    if cfg["policy"] != "expert":
+        from .interface import get_interface
+
+        interface = get_interface(str(cfg.get("interface", "per-agent")), grid, str(method_file))
+        for a, e in training_cells(cfg, split) + list(split.test):
+            interface.agent_key(a), interface.env_key(e)  # an agent family or env the interface lacks: BenchError
     eval_cells = parse_eval_cells(cfg.get("eval", {}).get("cells", "all"), list(split.test), grid, method_file)
     dev = resolve_device(device)
     if init is not None and not Path(init).exists():
@@ -375,10 +388,10 @@ def run_cmd(
             "grid_path": grid_path,
         }
         policy, normalizers, train_info = _train_policy(
-            cfg, method_file, split, grid, demos, run_dir, dev, out, console, progress, base_args
+            cfg, method_file, split, grid, demos, run_dir, dev, out, console, progress, base_args, interface
         )
         record = [] if hasattr(policy, "diagnostics") else None
-        make_actor = policy_actor_factory(policy, normalizers, dev, record)
+        make_actor = policy_actor_factory(policy, normalizers, dev, record, interface)
         train_steps = int(cfg["train"]["steps"])
 
     from .evaluate import evaluate, results_table
@@ -394,6 +407,7 @@ def run_cmd(
         run_dir=run_dir,
         progress=progress,
         console=console,
+        seed_set=str(ev.get("seeds", "evaluation")),
     )
     metrics = _metrics(cfg, split, grid, profile, train_steps, cells, train_info, eval_s)
     if record:
@@ -437,27 +451,30 @@ def _train_policy(
     console: Console,
     progress: bool,
     base_args: dict[str, Any],
+    interface: Any = None,
 ) -> tuple[torch.nn.Module, Normalizers, dict[str, Any]]:
     from .data.dataset import ChunkDataset
     from .train import TrainConfig, train
 
     train_cfg = TrainConfig.from_dict(cfg["train"], str(method_file))
-    episodes = load_demos(demos, training_cells(cfg, split), grid, base_args["grid_path"])
+    episodes = load_demos(demos, training_cells(cfg, split), grid, base_args["grid_path"], interface)
     base = None
     normalizers = None
     if cfg["policy"] == "modp":
         base, normalizers = _modp_base(cfg, demos, out, console, progress, base_args)
     horizon = int(cfg["model"]["horizon"])
-    dataset = ChunkDataset(episodes, horizon, int(cfg.get("data", {}).get("val_episodes", 2)), normalizers)
+    val_episodes = int(cfg.get("data", {}).get("val_episodes", 2))
+    dataset = ChunkDataset(episodes, horizon, val_episodes, normalizers, interface)
     dims = dataset.dims()
-    policy = build_policy(cfg, dims, base, method_file, console)
+    sharing = dataset.sharing()
+    policy = build_policy(cfg, dims, base, method_file, console, sharing)
     n_params = sum(p.numel() for p in policy.parameters())
+    per_cell = dataset.per_cell(train_cfg.batch_size, train_cfg.batch_per_cell)
     console.print(
         f"{len(dataset.cells)} training cells, {sum(dataset.n_samples().values())} samples, "
-        f"{n_params / 1e6:.2f}M parameters, {train_cfg.steps} steps x {dataset.per_cell(train_cfg.batch_size)} "
-        f"samples/cell on {dev}"
+        f"{n_params / 1e6:.2f}M parameters, {train_cfg.steps} steps x {per_cell} samples/cell on {dev}"
     )
-    extra = checkpoint_extra(cfg, dims)
+    extra = checkpoint_extra(cfg, dims, sharing)
     res = train(policy, dataset, train_cfg, run_dir, device=dev, extra_state=extra, progress=progress, console=console)
     return policy, dataset.normalizers, train_summary(res, console)
 
@@ -468,16 +485,21 @@ def build_policy(
     base: torch.nn.Module | None,
     method_file: Path,
     console: Console,
+    sharing: dict | None = None,
 ) -> torch.nn.Module:
-    """The policy to train, built right after seeding every RNG with ``cfg["seed"]``: HPT (with ``--init``'s
-    pretrained trunk) or MoDP on π_base ``base``. ``--freeze-trunk`` fixes the trunk's weights; inside MoDP those
-    of π_base's trunk (the paper's "finetune" column; the masks still follow Eq. 12). Grid and MetaWorld runs."""
+    """The policy to train, built right after seeding every RNG with ``cfg["seed"]``: a registered policy
+    (:mod:`modp_bench.policies`; HPT with ``--init``'s pretrained trunk) or MoDP on π_base ``base``.
+    ``--freeze-trunk`` fixes the trunk's weights; inside MoDP those of π_base's trunk (the paper's "finetune"
+    column; the masks still follow Eq. 12). Grid and MetaWorld runs."""
+    from .policies import build_policy_model
     from .train import seed_everything
 
     seed_everything(int(cfg["seed"]))
-    if cfg["policy"] == "hpt":
-        policy = build_hpt(cfg["model"], dims, method_file)
+    if cfg["policy"] != "modp":
+        policy = build_policy_model(cfg["policy"], cfg["model"], dims, sharing, method_file)
         if cfg["init"] is not None:
+            if cfg["policy"] != "hpt":
+                raise BenchError(f"--init loads an HPT trunk; policy {cfg['policy']!r} has none", None, "--init")
             load_pretrained_trunk(policy, Path(cfg["init"]), console)
         trunk = policy.trunk
     else:
@@ -489,9 +511,12 @@ def build_policy(
     return policy
 
 
-def checkpoint_extra(cfg: dict[str, Any], dims: tuple[dict, dict, dict]) -> dict[str, Any]:
+def checkpoint_extra(cfg: dict[str, Any], dims: tuple[dict, dict, dict], sharing: dict | None = None) -> dict[str, Any]:
     """What a checkpoint keeps besides the weights so that :func:`load_hpt_run` can rebuild the policy."""
-    return {"model": dict(cfg["model"]), "dims": [dict(d) for d in dims], "policy": cfg["policy"]}
+    extra = {"model": dict(cfg["model"]), "dims": [dict(d) for d in dims], "policy": cfg["policy"]}
+    if sharing is not None:
+        extra["sharing"] = sharing
+    return extra
 
 
 def train_summary(res: Any, console: Console) -> dict[str, Any]:
@@ -514,7 +539,7 @@ def load_hpt_run(run_dir: Path, device: torch.device) -> tuple[torch.nn.Module, 
     extra = ckpt.get("extra") or {}
     if extra.get("policy") != "hpt":
         raise BenchError(f"not an HPT checkpoint (policy {extra.get('policy')!r})", run_dir / CHECKPOINT)
-    policy = build_hpt(extra["model"], tuple(extra["dims"]))
+    policy = build_hpt(extra["model"], tuple(extra["dims"]), run_dir / CHECKPOINT, extra.get("sharing"))
     policy.load_state_dict(ckpt["model"])
     return policy.to(device).eval(), Normalizers.from_state_dict(ckpt["normalizers"])
 
@@ -607,6 +632,8 @@ def _metrics(
         "grid_hash": grid.hash(),
         "split_hash": split.split_hash(),
         "profile": profile,
+        "interface": cfg.get("interface"),
+        "eval_seeds": str(cfg.get("eval", {}).get("seeds", "evaluation")),
         "train_steps": train_steps,
         **metrics_tail(cells, averages(cells), train_info, eval_s, env_steps),
     }

@@ -51,6 +51,8 @@ class TrainConfig:
 
     steps: int = 1000
     batch_size: int = 80
+    #: Samples per training cell per step; 0 = ``batch_size`` split evenly over the cells.
+    batch_per_cell: int = 0
     lr: float = 1e-3
     lr_floor: float = 1e-5
     warmup_steps: int = 100
@@ -71,6 +73,10 @@ class TrainConfig:
         for name in ("steps", "batch_size", "log_every", "val_every", "ckpt_every"):
             if not isinstance(getattr(cfg, name), int) or getattr(cfg, name) <= 0:
                 raise BenchError("must be a positive integer", file, f"train.{name}")
+        if not isinstance(cfg.batch_per_cell, int) or cfg.batch_per_cell < 0:
+            raise BenchError(
+                "must be a non-negative integer (0: batch_size split over the cells)", file, "train.batch_per_cell"
+            )
         if cfg.lr <= 0 or cfg.lr_floor < 0 or cfg.lr_floor > cfg.lr:
             raise BenchError("need 0 <= lr_floor <= lr and lr > 0", file, "train.lr")
         return cfg
@@ -284,7 +290,7 @@ def train(
         return TrainResult(step, train_s, prev_samples / max(train_s, 1e-9), final, resumed_from)
 
     val = to_device(dataset.val_batches(), device)
-    per_cell = dataset.per_cell(cfg.batch_size)
+    per_cell = dataset.per_cell(cfg.batch_size, cfg.batch_per_cell)
     samples_per_step = per_cell * len(dataset.cells)
     trainable = [p for p in policy.parameters() if p.requires_grad]
     hook = getattr(policy, "after_step", None)
@@ -324,7 +330,7 @@ def train(
     with bar:
         task = bar.add_task(description, total=cfg.steps, completed=step, info="")
         while step < cfg.steps:
-            batches = to_device(dataset.sample(cfg.batch_size, generator), device)
+            batches = to_device(dataset.sample(cfg.batch_size, generator, cfg.batch_per_cell), device)
             lr = optimizer.param_groups[0]["lr"]
             loss, logs = policy.compute_loss(batches)
             optimizer.zero_grad(set_to_none=True)

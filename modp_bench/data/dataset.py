@@ -2,8 +2,9 @@
 
 A sample is the observation at step t and the action chunk ``a_t .. a_{t+H-1}`` of the same episode, with a
 ``valid`` mask that is False past the episode's end (those targets are padded with the last action and carry no
-loss). Every training step draws ``batch_size // n_cells`` samples from *each* cell, so a cell with long
-episodes or many demonstrations does not dominate (docs/training.md, "Balanced batches").
+loss). Every training step draws the same number of samples from *each* cell (``train.batch_per_cell``, or
+``batch_size // n_cells``), so a cell with long episodes or many demonstrations does not dominate
+(docs/training.md, "Balanced batches").
 
 Sampling uses one seeded :class:`torch.Generator`; its state is part of the checkpoint, so a resumed run sees
 exactly the batches an uninterrupted run would have seen.
@@ -12,7 +13,8 @@ exactly the batches an uninterrupted run would have seen.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 import torch
@@ -67,8 +69,10 @@ class ChunkDataset:
     """Training and validation samples of a set of cells.
 
     ``episodes_by_cell`` maps each training cell to its demonstrations (``Episode`` objects of
-    :mod:`modp_bench.data.store`). The normalisers are fitted on the training episodes only, unless given
-    (a run that builds on another run, e.g. MoDP on its HPT base, passes the base's normalisers).
+    :mod:`modp_bench.data.store`, observations split by ``interface``), whose raw actions ``interface``
+    encodes (:mod:`modp_bench.interface`; default: as they are). The normalisers are fitted on the training
+    episodes only, pooled as the interface says, unless given (a run that builds on another run, e.g. MoDP on
+    its HPT base, passes the base's normalisers).
     """
 
     def __init__(
@@ -77,19 +81,23 @@ class ChunkDataset:
         horizon: int,
         val_episodes: int = 2,
         normalizers: Normalizers | None = None,
+        interface: Any = None,
     ) -> None:
         if not episodes_by_cell:
             raise ValueError("a dataset needs at least one cell")
         self.horizon = int(horizon)
+        self.interface = interface
         self.cells: list[Cell] = sorted(episodes_by_cell)
         self.train_episodes: dict[Cell, list] = {}
         self.val_episodes: dict[Cell, list] = {}
         for cell in self.cells:
             eps = [e for e in episodes_by_cell[cell] if len(e.actions) > 0]
+            if interface is not None:
+                eps = [replace(e, actions=interface.encode_actions(e.actions, cell[0])) for e in eps]
             if not eps:
                 raise ValueError(f"cell {cell[0]}:{cell[1]} has no non-empty episode")
             self.train_episodes[cell], self.val_episodes[cell] = split_validation(eps, val_episodes)
-        self.normalizers = normalizers or Normalizers.fit(self.train_episodes)
+        self.normalizers = normalizers or Normalizers.fit(self.train_episodes, interface)
         self.train = {c: self._arrays(c, self.train_episodes[c]) for c in self.cells}
         self.val = {c: self._arrays(c, self.val_episodes[c]) for c in self.cells if self.val_episodes[c]}
 
@@ -126,14 +134,24 @@ class ChunkDataset:
     def n_samples(self) -> dict[str, int]:
         return {f"{a}:{e}": len(arr) for (a, e), arr in self.train.items()}
 
-    def per_cell(self, batch_size: int) -> int:
+    def sharing(self) -> dict | None:
+        """The interface's stem / head sharing over these cells (None: one per agent and env, no interface)."""
+        if self.interface is None:
+            return None
+        agent_dims, env_dims, action_dims = self.dims()
+        return self.interface.sharing(sorted(agent_dims), sorted(env_dims), action_dims)
+
+    def per_cell(self, batch_size: int, batch_per_cell: int = 0) -> int:
+        """Samples per cell per step: ``batch_per_cell`` when positive, else ``batch_size`` split over the cells."""
+        if batch_per_cell > 0:
+            return int(batch_per_cell)
         return max(1, int(batch_size) // len(self.cells))
 
     # -- batches ------------------------------------------------------------------------------------------
-    def sample(self, batch_size: int, generator: torch.Generator) -> list[dict]:
-        """One balanced training batch: ``batch_size // n_cells`` samples (with replacement) from each cell,
-        as a list of CellBatch dicts (docs/architecture.md)."""
-        k = self.per_cell(batch_size)
+    def sample(self, batch_size: int, generator: torch.Generator, batch_per_cell: int = 0) -> list[dict]:
+        """One balanced training batch: :meth:`per_cell` samples (with replacement) from each cell, as a list
+        of CellBatch dicts (docs/architecture.md)."""
+        k = self.per_cell(batch_size, batch_per_cell)
         out = []
         for cell in self.cells:
             arr = self.train[cell]

@@ -32,8 +32,8 @@ FORMAT = 1
 class Episode:
     """One demonstration of a cell, observations aligned with actions (the final observation is dropped).
 
-    ``agent_obs [T, da]`` / ``env_obs [T, de]`` follow :func:`modp_bench.grid.make.split_obs`;
-    ``actions [T, A]`` are the raw ``pd_ee_delta_pose`` actions.
+    ``agent_obs [T, da]`` / ``env_obs [T, de]`` follow :func:`modp_bench.grid.make.split_obs` or the
+    interface the episodes were loaded with; ``actions [T, A]`` are the raw ``pd_ee_delta_pose`` actions.
     """
 
     agent_obs: np.ndarray
@@ -248,8 +248,11 @@ def read_cell_meta(demos_dir: str | Path, agent: str, env: str, grid: Grid | Non
     return check_meta(_load_json(paths.json), paths.json, grid, agent, env)
 
 
-def load_cell_episodes(demos_dir: str | Path, agent: str, env: str, grid: Grid | None = None) -> list[Episode]:
-    """All demonstrations of cell ``(agent, env)`` from ``demos_dir`` as :class:`Episode` objects.
+def load_cell_episodes(
+    demos_dir: str | Path, agent: str, env: str, grid: Grid | None = None, interface: Any = None
+) -> list[Episode]:
+    """All demonstrations of cell ``(agent, env)`` from ``demos_dir`` as :class:`Episode` objects, the
+    observation split by ``interface`` (:mod:`modp_bench.interface`; default: :func:`split_obs_arrays`).
 
     Missing file -> BenchError naming it and the ``modp-bench collect --cells a:e`` command; truncated or
     foreign file -> BenchError naming the file and the field.
@@ -289,7 +292,10 @@ def load_cell_episodes(demos_dir: str | Path, agent: str, env: str, grid: Grid |
                         raise BenchError(f"{arr.shape[0]} rows, expected {t + 1}", paths.h5, f"{name}/obs/{part}/{key}")
             if "agent" not in obs:
                 raise BenchError("missing", paths.h5, f"{name}/obs/agent")
-            agent_obs, env_obs = split_obs_arrays(obs)
+            if interface is None:
+                agent_obs, env_obs = split_obs_arrays(obs)
+            else:
+                agent_obs, env_obs = interface.encode_obs(obs, agent, env)
             episodes.append(
                 Episode(
                     agent_obs=agent_obs[:-1],

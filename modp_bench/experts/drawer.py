@@ -49,7 +49,7 @@ class DrawerExpert(Expert):
         pose, whose pitch was chosen for reachability, so the grasp keeps it."""
         from transforms3d.quaternions import quat2mat
 
-        from ..grid.envs.drawer import TCP_AXES
+        from ..grid.families import TCP_AXES
 
         approach_local = np.asarray(TCP_AXES[u.family][0], dtype=np.float64)
         approach = quat2mat(self.io.tcp_pose()[1]) @ approach_local

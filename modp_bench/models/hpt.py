@@ -9,9 +9,9 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
+from .keyed import chunk_loss, grouped_call, keyed_heads, keyed_modules
 from .stems import CrossAttentionStem
 from .trunk import FFNWeights, Trunk
 
@@ -40,7 +40,8 @@ class HPTPolicy(nn.Module):
 
     ``agent_dims[a]`` = size of agent a's proprioception part, ``env_dims[e]`` = size of env e's part,
     ``action_dims[a]`` = agent a's action size. Every agent and env seen in training has a stem; a held-out cell
-    ``(a, e)`` uses agent a's stem and head and env e's stem.
+    ``(a, e)`` uses agent a's stem and head and env e's stem. ``sharing`` (an interface's, see
+    :mod:`.keyed`) makes several ids use one stem or head part.
     """
 
     def __init__(
@@ -49,31 +50,29 @@ class HPTPolicy(nn.Module):
         agent_dims: dict[str, int],
         env_dims: dict[str, int],
         action_dims: dict[str, int],
+        sharing: dict | None = None,
     ) -> None:
         super().__init__()
         self.cfg = cfg
         self.agent_dims, self.env_dims, self.action_dims = dict(agent_dims), dict(env_dims), dict(action_dims)
+        self.sharing = sharing
 
         def stem(in_dim: int) -> CrossAttentionStem:
             return CrossAttentionStem(
                 in_dim, cfg.d_model, cfg.n_latents, cfg.n_input_tokens, cfg.stem_hidden, n_heads=4
             )
 
-        self.agent_stems = nn.ModuleDict({a: stem(d) for a, d in agent_dims.items()})
-        self.env_stems = nn.ModuleDict({e: stem(d) for e, d in env_dims.items()})
+        def head(out_dim: int) -> nn.Module:
+            return nn.Sequential(
+                nn.Linear(cfg.d_model, cfg.head_hidden), nn.SiLU(), nn.Linear(cfg.head_hidden, out_dim)
+            )
+
+        self.agent_stems = keyed_modules(agent_dims, sharing and sharing["agent"], stem)
+        self.env_stems = keyed_modules(env_dims, sharing and sharing["env"], stem)
         # Distinguishes agent tokens from env tokens in the trunk.
         self.type_embed = nn.Parameter(torch.zeros(2, cfg.d_model))
         self.trunk = Trunk(cfg.d_model, cfg.n_blocks, cfg.n_heads, cfg.dropout)
-        self.heads = nn.ModuleDict(
-            {
-                a: nn.Sequential(
-                    nn.Linear(cfg.d_model, cfg.head_hidden),
-                    nn.SiLU(),
-                    nn.Linear(cfg.head_hidden, cfg.horizon * n),
-                )
-                for a, n in action_dims.items()
-            }
-        )
+        self.heads = keyed_heads(action_dims, sharing and sharing["heads"], cfg.horizon, head)
 
     # -- pieces -------------------------------------------------------------------------------------------
     def tokens(self, agent_obs: torch.Tensor, env_obs: torch.Tensor, agent: str, env: str) -> torch.Tensor:
@@ -84,8 +83,11 @@ class HPTPolicy(nn.Module):
 
     def head(self, pooled: torch.Tensor, agent: str) -> torch.Tensor:
         """``pooled [*L, B, d] -> [*L, B, H, A]`` in (-1, 1)."""
-        out = torch.tanh(self.heads[agent](pooled))
-        return out.view(*pooled.shape[:-1], self.cfg.horizon, self.action_dims[agent])
+        return self.head_output(self.heads[agent](pooled), agent)
+
+    def head_output(self, raw: torch.Tensor, agent: str) -> torch.Tensor:
+        """A head's raw output ``[*, H * A]`` as the action chunk ``[*, H, A]`` in (-1, 1)."""
+        return torch.tanh(raw).view(*raw.shape[:-1], self.cfg.horizon, self.action_dims[agent])
 
     def forward(
         self,
@@ -101,35 +103,20 @@ class HPTPolicy(nn.Module):
     # -- training -----------------------------------------------------------------------------------------
     def action_loss(self, pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         """Smooth-L1 (β = ``smooth_l1_beta``) over valid chunk steps, as HPT."""
-        per = F.smooth_l1_loss(pred, target, beta=self.cfg.smooth_l1_beta, reduction="none").mean(-1)
-        w = valid.to(per.dtype)
-        return (per * w).sum() / w.sum().clamp_min(1.0)
+        return chunk_loss(pred, target, valid, self.cfg.smooth_l1_beta)
 
     def forward_cells(self, batches: list[dict]) -> list[torch.Tensor]:
-        """``forward`` of every CellBatch, computed with one stem call per agent / env, one trunk call and one
-        head call per agent (the same result as a call per cell, in fewer and larger calls)."""
+        """``forward`` of every CellBatch, computed with one call per distinct stem and head module and one trunk
+        call (the same result as a call per cell, in fewer and larger calls)."""
         sizes = [int(b["agent_obs"].shape[0]) for b in batches]
-        by_agent: dict[str, list[int]] = {}
-        by_env: dict[str, list[int]] = {}
-        for i, b in enumerate(batches):
-            by_agent.setdefault(b["agent"], []).append(i)
-            by_env.setdefault(b["env"], []).append(i)
-
-        def grouped(groups: dict[str, list[int]], fn, xs: list[torch.Tensor]) -> list[torch.Tensor]:
-            out: list[torch.Tensor] = [torch.empty(0)] * len(batches)
-            for name, idx in groups.items():
-                for i, y in zip(
-                    idx, fn(name, torch.cat([xs[i] for i in idx])).split([sizes[i] for i in idx]), strict=True
-                ):
-                    out[i] = y
-            return out
-
-        ta = grouped(
-            by_agent, lambda a, x: self.agent_stems[a](x) + self.type_embed[0], [b["agent_obs"] for b in batches]
-        )
-        te = grouped(by_env, lambda e, x: self.env_stems[e](x) + self.type_embed[1], [b["env_obs"] for b in batches])
-        pooled = self.trunk(torch.cat([torch.cat([a, e], dim=1) for a, e in zip(ta, te, strict=True)])).split(sizes)
-        return grouped(by_agent, lambda a, x: self.head(x, a), list(pooled))
+        agents, envs = [b["agent"] for b in batches], [b["env"] for b in batches]
+        ta = grouped_call(self.agent_stems, agents, [b["agent_obs"] for b in batches])
+        te = grouped_call(self.env_stems, envs, [b["env_obs"] for b in batches])
+        tokens = [
+            torch.cat([a + self.type_embed[0], e + self.type_embed[1]], dim=1) for a, e in zip(ta, te, strict=True)
+        ]
+        pooled = self.trunk(torch.cat(tokens)).split(sizes)
+        return grouped_call(self.heads, agents, list(pooled), post=lambda a, y: self.head_output(y, a))
 
     def compute_loss(self, batches: list[dict]) -> tuple[torch.Tensor, dict[str, float]]:
         """Mean over cells of each cell's loss (batches are balanced across training cells)."""

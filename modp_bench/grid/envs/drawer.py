@@ -41,6 +41,7 @@ from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs import Articulation, Link, Pose
 
 from ..agents import SUPPORTED_ROBOTS, is_fetch
+from ..families import TCP_AXES
 
 #: Shared by every cabinet link and the ground: no drawer/carcass/floor contacts (as OpenCabinetDrawer-v1).
 CABINET_COLLISION_BIT = 29
@@ -82,14 +83,6 @@ STYLES: dict[str, DrawerStyle] = {
 
 #: Closed-handle placement per robot family: (distance from the robot base along +x, height above the floor), m.
 PLACEMENTS: dict[str, tuple[float, float]] = {"panda": (0.62, 0.60), "xarm6": (0.58, 0.36), "fetch": (0.88, 0.75)}
-
-#: TCP-frame axes per family: (approach axis, closing axis) as local unit vectors (measured from the URDFs:
-#: panda_hand_tcp and xarm6 "eef" approach along local z, Fetch's gripper_link along local x; fingers along y).
-TCP_AXES: dict[str, tuple[tuple[float, float, float], tuple[float, float, float]]] = {
-    "panda": ((0, 0, 1), (0, 1, 0)),
-    "xarm6": ((0, 0, 1), (0, 1, 0)),
-    "fetch": ((1, 0, 0), (0, 1, 0)),
-}
 
 #: Fetch start pose: torso up (0.386 m), arm folded, gripper open.
 FETCH_QPOS = np.array(

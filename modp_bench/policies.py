@@ -1,0 +1,106 @@
+"""The policy registry: how a policy named in a method file is built from a dataset's dims and loaded back.
+
+A method YAML names its policy (``policy: hpt``); the policy's Python file registers it once::
+
+    @register_policy("mlp", MLPConfig)
+    def build_mlp(cfg: MLPConfig, dims, sharing) -> nn.Module: ...
+
+``build(cfg, dims, sharing)`` gets the typed ``model:`` section, ``(agent_dims, env_dims, action_dims)`` and the
+interface's sharing (:mod:`modp_bench.interface`). A run's checkpoint keeps the policy name, model section,
+dims and sharing, so :func:`build_from_checkpoint` rebuilds any registered policy. ``modp`` (built on a finished
+base run) and ``expert`` (nothing trained) are handled by :mod:`modp_bench.run`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+from torch import nn
+
+from .errors import BenchError
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    name: str
+    config_cls: type
+    build: Callable[[Any, tuple[dict, dict, dict], dict | None], nn.Module]
+
+    def config(self, model: dict[str, Any], file: Path | str | None = None) -> Any:
+        """The typed ``model:`` section; unknown keys and wrong types are a BenchError naming the key."""
+        known = {f.name: f for f in fields(self.config_cls)}
+        unknown = sorted(set(model) - set(known))
+        if unknown:
+            raise BenchError(f"unknown model option(s) {unknown} (known: {', '.join(sorted(known))})", file, "model")
+        defaults = self.config_cls()
+        for k, v in model.items():
+            want = type(getattr(defaults, k))
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) if want is float else isinstance(v, want)
+            if not ok or (want is int and isinstance(v, bool)):
+                raise BenchError(f"expected {want.__name__}, got {v!r}", file, f"model.{k}")
+        return self.config_cls(
+            **{k: (float(v) if type(getattr(defaults, k)) is float else v) for k, v in model.items()}
+        )
+
+
+POLICIES: dict[str, PolicySpec] = {}
+
+
+def register_policy(name: str, config_cls: type):
+    """Decorator: register ``build(cfg, dims, sharing) -> nn.Module`` as policy ``name``."""
+
+    def deco(fn):
+        if name in POLICIES:
+            raise ValueError(f"policy {name!r} is registered twice")
+        POLICIES[name] = PolicySpec(name, config_cls, fn)
+        return fn
+
+    return deco
+
+
+def get_policy_spec(name: str, file: Path | str | None = None) -> PolicySpec:
+    _register_builtin()
+    if name not in POLICIES:
+        raise BenchError(f"unknown policy {name!r} (known: {', '.join(sorted(POLICIES))})", file, "policy")
+    return POLICIES[name]
+
+
+def build_policy_model(name: str, model: dict[str, Any], dims: tuple, sharing: dict | None, file=None) -> nn.Module:
+    spec = get_policy_spec(name, file)
+    cfg = spec.config(model, file)
+    try:
+        return spec.build(cfg, tuple(dims), sharing)
+    except (ValueError, AssertionError) as exc:
+        raise BenchError(f"cannot build {name} ({exc})", file, "model") from None
+
+
+def build_from_checkpoint(extra: dict[str, Any], file: Path | str) -> nn.Module:
+    """The untrained policy a checkpoint's ``extra`` describes (load its ``model`` state into it)."""
+    return build_policy_model(
+        str(extra.get("policy")), dict(extra["model"]), tuple(extra["dims"]), extra.get("sharing"), file
+    )
+
+
+_BUILTIN_DONE = False
+
+
+def _register_builtin() -> None:
+    global _BUILTIN_DONE
+    if _BUILTIN_DONE:
+        return
+    _BUILTIN_DONE = True
+    from .models.hpt import HPTPolicy, ModelConfig
+    from .models.mlp import MLPConfig, MLPPolicy
+
+    @register_policy("hpt", ModelConfig)
+    def build_hpt(cfg: ModelConfig, dims: tuple, sharing: dict | None) -> nn.Module:
+        if cfg.d_model % cfg.n_heads:
+            raise ValueError(f"model.d_model {cfg.d_model} is not divisible by model.n_heads {cfg.n_heads}")
+        return HPTPolicy(cfg, *dims, sharing=sharing)
+
+    @register_policy("mlp", MLPConfig)
+    def build_mlp(cfg: MLPConfig, dims: tuple, sharing: dict | None) -> nn.Module:
+        return MLPPolicy(cfg, *dims, sharing=sharing)
