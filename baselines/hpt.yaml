@@ -43,5 +43,5 @@ profiles:
   quick: {}               # the defaults above: sized for a 2-core CPU (docs/training.md)
   paper:                  # the paper's recipe (Sec. 5.1), for GPU users
     model_size: small
-    train: {steps: 20000, batch_size: 1024, lr: 1.0e-5, lr_floor: 1.0e-6, warmup_steps: 1000,
+    train: {steps: 20000, batch_size: 1024, batch_per_cell: 0, lr: 1.0e-5, lr_floor: 1.0e-6, warmup_steps: 1000,
             val_every: 500, ckpt_every: 1000, log_every: 50}

@@ -9,9 +9,8 @@ base_method: hpt
 description: MoDP -- agent/env prototypes (AEPD), masked policy prototypes (PPD), prototype routing (DPR)
 
 train:
-  # Fine-tuning steps on top of pi_base's 2500 (quick profile). 1000, not hpt's 2500: the canonical sweep
-  # must fit 2.5 h on a 2-core CPU (issue 6; at 2500 it was estimated at ~3 h 10 min), and fewer extra steps
-  # shrink the extra-training confound measured in docs/method.md. --steps N still sets both pi_base and MoDP.
+  # Fine-tuning steps on top of pi_base's 2500 (quick profile): sized so the canonical sweep fits a 2-core
+  # CPU; hpt-equal-steps is HPT given the same total (docs/method.md). --steps N sets both pi_base and MoDP.
   steps: 1000
 
 modp:

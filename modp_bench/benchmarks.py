@@ -1,10 +1,10 @@
 """``modp-bench bench``: micro-benchmarks (not tests).
 
-``train``: optimiser steps/s of the HPT policy for each model size of ``baselines/hpt.yaml`` on synthetic
-batches shaped like the grid (the real per-cell dims from :func:`~modp_bench.grid.make.cell_dims`, the
-training cells of the canonical cross-domain split, the quick profile's batch); writes
-``results/bench_train.md``. ``modp``: MoDP's routing costs (:mod:`modp_bench.benchmarks_modp`). ``routing``: a
-trained MoDP run evaluated with its top-k routing and with the exact mixture (:mod:`modp_bench.benchmarks_routing`).
+``train``: optimiser steps/s and CPU time per sample of hpt, modp and mlp at their recipes (and hpt, mlp under
+the per-agent interface) on synthetic batches shaped like the grid (the real per-cell dims under each interface,
+the training cells of the canonical cross-domain split); writes ``results/bench_train.md``. ``modp``: MoDP's
+routing costs (:mod:`modp_bench.benchmarks_modp`). ``routing``: a trained MoDP run evaluated with its top-k
+routing and with the exact mixture (:mod:`modp_bench.benchmarks_routing`).
 """
 
 from __future__ import annotations
@@ -82,72 +82,123 @@ def _synthetic_batches(cells, dims, per_cell: int, horizon: int, gen: torch.Gene
     ]
 
 
-def bench_train(steps: int, out: Path, console: Console | None = None) -> Path:
-    """Time ``steps`` optimiser steps (after 2 warm-up steps) per model size; write ``out/bench_train.md``."""
-    from .data.dataset import to_device
-    from .methods import load_method, resolve_method
-    from .models.hpt import HPTPolicy, ModelConfig
+def _interface_dims(grid, cells: list[tuple[str, str]], interface) -> tuple[dict, dict, dict]:
+    """Real per-cell dims under ``interface``: one observation of each agent's and env's first cell, encoded."""
+    from .grid.make import make_cell_env
+    from .interface import obs_arrays
+
+    agent_dims, env_dims, action_dims = {}, {}, {}
+    for a, e in cells:
+        if a in agent_dims and e in env_dims:
+            continue
+        env = make_cell_env(grid, a, e)
+        try:
+            obs, _ = env.reset(seed=0)
+            ao, eo = interface.encode_obs(obs_arrays(obs), a, e)
+            agent_dims[a], env_dims[e] = ao.shape[1], eo.shape[1]
+            action_dims[a] = int(env.action_space.shape[-1])
+        finally:
+            env.close()
+    return agent_dims, env_dims, action_dims
+
+
+class _Batches:
+    """The ``sample`` / ``cells`` of a ChunkDataset over fixed synthetic batches (for MoDP's ``prepare``)."""
+
+    def __init__(self, batches: list[dict]) -> None:
+        self.batches, self.cells = batches, [(b["agent"], b["env"]) for b in batches]
+
+    def sample(self, batch_size: int, generator: torch.Generator, batch_per_cell: int = 0) -> list[dict]:
+        return self.batches
+
+
+def _time_steps(policy: torch.nn.Module, batches: list[dict], steps: int, device: torch.device) -> tuple[float, float]:
+    """(wall s, process CPU s) per optimiser step, after 2 warm-up steps."""
     from .train import TrainConfig, build_optimizer
 
-    console = console or Console()
-    raw, _ = load_method("hpt")
-    quick, _ = resolve_method("hpt", "quick")
-    batch = int(quick["train"]["batch_size"])
+    opt = build_optimizer(policy, TrainConfig(steps=steps + 2))
+    policy.train()
+    for i in range(steps + 2):
+        if i == 2:
+            _sync(device)
+            t0, c0 = time.perf_counter(), time.process_time()
+        loss, _ = policy.compute_loss(batches)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        if hasattr(policy, "after_step"):
+            policy.after_step(i + 1)
+    _sync(device)
+    return (time.perf_counter() - t0) / steps, (time.process_time() - c0) / steps
+
+
+def bench_train(steps: int, out: Path, console: Console | None = None) -> Path:
+    """Time ``steps`` optimiser steps (after 2 warm-up steps) of hpt, modp and mlp at their recipes and of hpt
+    and mlp under the per-agent interface too, on synthetic batches of the real dims; write
+    ``out/bench_train.md``."""
+    from .data.dataset import to_device
     from .grid.config import load_grid
+    from .interface import get_interface
+    from .methods import resolve_method
+    from .models.modp import MoDPPolicy
+    from .policies import build_policy_model
     from .splits import load_split, split_path
 
+    console = console or Console()
     grid = load_grid()
     try:
         cells = list(load_split(split_path("splits", "canonical", "cross-domain"), grid).train)
     except BenchError:
         cells = grid.cells[:20]
-    dims = _grid_dims(cells)
-    per_cell = max(1, batch // len(cells))
     threads = torch.get_num_threads()
     load = os.getloadavg()[0]
     device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
     rows = []
-    for size, model in raw["model_sizes"].items():
-        torch.manual_seed(0)
-        m = ModelConfig(**model)
-        policy = HPTPolicy(m, *dims).to(device)
-        opt = build_optimizer(policy, TrainConfig(steps=steps + 2))
+    dims_cache: dict[str, tuple] = {}
+    for method, interface_name in (("hpt", None), ("modp", None), ("mlp", None), ("hpt", "per-agent"),
+                                   ("mlp", "per-agent")):  # fmt: skip
+        overrides = {"interface": interface_name} if interface_name else {}
+        cfg, _ = resolve_method(method, "quick", overrides=overrides)
+        iface = get_interface(cfg["interface"], grid)
+        if cfg["interface"] not in dims_cache:
+            dims_cache[cfg["interface"]] = _interface_dims(grid, cells, iface)
+        dims = dims_cache[cfg["interface"]]
+        sharing = iface.sharing(sorted(dims[0]), sorted(dims[1]), dims[2])
+        per_cell = int(cfg["train"]["batch_per_cell"]) or max(1, int(cfg["train"]["batch_size"]) // len(cells))
+        horizon = int(cfg["model"]["horizon"])
         gen = torch.Generator().manual_seed(0)
-        batches = to_device(_synthetic_batches(cells, dims, per_cell, m.horizon, gen), device)
-        for i in range(steps + 2):
-            if i == 2:
-                _sync(device)
-                t0 = time.perf_counter()
-            loss, _ = policy.compute_loss(batches)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-        _sync(device)
-        dt = (time.perf_counter() - t0) / steps
-        n_params = sum(p.numel() for p in policy.parameters())
-        trunk_params = sum(p.numel() for p in policy.trunk.parameters())
-        rows.append((size, m, n_params, trunk_params, dt, per_cell * len(cells) / dt))
-        console.print(f"{size}: {1 / dt:.2f} steps/s, {per_cell * len(cells) / dt:.0f} samples/s")
+        batches = to_device(_synthetic_batches(cells, dims, per_cell, horizon, gen), device)
+        torch.manual_seed(0)
+        policy_name = "hpt" if cfg["policy"] == "modp" else cfg["policy"]
+        policy = build_policy_model(policy_name, cfg["model"], dims, sharing).to(device)
+        if cfg["policy"] == "modp":
+            policy = MoDPPolicy.from_base(policy, cfg["modp"]).to(device)
+            policy.prepare(_Batches(batches))
+        wall, cpu = _time_steps(policy, batches, steps, device)
+        n = per_cell * len(cells)
+        rows.append((method, cfg["interface"], per_cell, n, wall, cpu))
+        console.print(f"{method} ({cfg['interface']}): {1 / wall:.2f} steps/s, {n / wall:.0f} samples/s")
 
-    table = Table(title=f"HPT training speed ({len(cells)} cells x {per_cell} samples, {threads} torch threads)")
-    for col in ("size", "d / blocks / heads / latents", "params (trunk)", "s/step", "steps/s", "samples/s"):
+    table = Table(title=f"Training speed ({len(cells)} cells, {threads} torch threads)")
+    header = ("method", "interface", "samples/cell", "s/step", "samples/s", "CPU ms/sample")
+    for col in header:
         table.add_column(col)
     lines = [
-        "# HPT training speed per model size",
+        "# Training speed per method at its recipe",
         "",
         f"Synthetic batches shaped like the grid: the {len(cells)} training cells of the canonical cross-domain "
-        f"split, {per_cell} samples per cell (the quick profile's batch of {batch}), real per-cell dims; "
-        f"{steps} timed AdamW steps after 2 warm-up steps, on {device.type.upper()} ({threads} torch CPU thread(s); "
-        f"load average {load:.1f} at the start: the machine may be shared).",
+        "split, each method's samples per cell per step (`train.batch_per_cell`), the real per-cell dims under "
+        f"each interface; {steps} timed AdamW steps after 2 warm-up steps, on {device.type.upper()} ({threads} "
+        f"torch CPU thread(s); load average {load:.1f} at the start: the machine may be shared). MoDP is built on "
+        "an untrained HPT of the same shape and runs its mask initialisation first (not timed).",
         "",
-        "| size | d / blocks / heads / latents | params (trunk) | s/step | steps/s | samples/s |",
-        "|---|---|---|---:|---:|---:|",
+        "| " + " | ".join(header) + " |",
+        "|---|---|---:|---:|---:|---:|",
     ]
-    for size, m, n, nt, dt, sps in rows:
-        shape = f"{m.d_model} / {m.n_blocks} / {m.n_heads} / {m.n_latents}"
-        params = f"{n / 1e6:.2f}M ({nt / 1e6:.2f}M)"
-        table.add_row(size, shape, params, f"{dt:.3f}", f"{1 / dt:.2f}", f"{sps:.0f}")
-        lines.append(f"| {size} | {shape} | {params} | {dt:.3f} | {1 / dt:.2f} | {sps:.0f} |")
+    for method, iface, per_cell, n, wall, cpu in rows:
+        vals = (method, iface, str(per_cell), f"{wall:.3f}", f"{n / wall:.0f}", f"{1000 * cpu / n:.3f}")
+        table.add_row(*vals)
+        lines.append("| " + " | ".join(vals) + " |")
     console.print(table)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "bench_train.md"

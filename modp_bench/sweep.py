@@ -226,9 +226,14 @@ def parse_seeds(text: str) -> list[int]:
     return out
 
 
-def needs_hpt(method: str) -> bool:
-    """MoDP and its ablations start from pi_base, the HPT model of the same group and seed."""
-    return method == "modp" or method.startswith("modp-")
+def base_method(method: str) -> str | None:
+    """The method a run of ``method`` builds on (its YAML's ``base_method``: MoDP and its ablations start from
+    pi_base, the HPT run of the same group and seed), or None."""
+    from .methods import load_method
+
+    raw, _ = load_method(method)
+    base = raw.get("base_method")
+    return str(base) if base else None
 
 
 def current_hashes(protocol: str, group: str, splits_dir: Path = Path("splits")) -> tuple[str, str] | None:
@@ -279,13 +284,15 @@ def plan(
     overrides: Mapping[str, str],
     argv_builder: Callable[[RunSpec], list[str]],
 ) -> list[Job]:
-    """Jobs in queue order (seed-major, hpt first), completed runs marked ``skipped``, dependencies set."""
-    order = sorted(methods, key=lambda m: (m != "hpt", methods.index(m)))
+    """Jobs in queue order (seed-major, base methods first), completed runs marked ``skipped``, a run that builds
+    on a base run (``base_method``) depending on it."""
+    bases = {m: base_method(m) for m in methods}
+    order = sorted(methods, key=lambda m: (m not in bases.values(), methods.index(m)))
     jobs: list[Job] = []
     hashes: dict[tuple[str, str], tuple[str, str] | None] = {}
     for seed in seeds:
         for group in groups:
-            hpt_job: Job | None = None
+            base_jobs: dict[str, Job] = {}
             for method in order:
                 spec = RunSpec(protocol, group, method, seed, profile, episodes, out, tuple(overrides.items()))
                 job = Job(spec, argv_builder(spec))
@@ -303,10 +310,10 @@ def plan(
                     if stale:  # never skip (and so later report) a run of another grid or split as if current
                         job.status = "failed"
                         job.message = f"stale run ({stale}): delete {spec.run_dir} to rerun it"
-                if method == "hpt":
-                    hpt_job = job
-                elif needs_hpt(method) and hpt_job is not None and hpt_job.status != "skipped":
-                    job.depends_on = hpt_job
+                base_jobs[method] = job
+                base_job = base_jobs.get(bases[method] or "")
+                if base_job is not None and base_job.status != "skipped":
+                    job.depends_on = base_job
                 jobs.append(job)
     return jobs
 

@@ -16,6 +16,7 @@ TINY_TRAIN = [
     "--steps", "6",
     "--episodes", "2",
     "--set", "train.batch_size=12",
+    "--set", "train.batch_per_cell=4",
     "--set", "train.warmup_steps=2",
     "--set", "train.log_every=2",
     "--set", "train.val_every=2",

@@ -100,3 +100,64 @@ def test_dims_match_the_simulator() -> None:
     d = cell_dims(grid, "a4", "e5")
     policy = HPTPolicy(ModelConfig(**_sizes()["default"]), {"a4": d["agent_obs"]}, {"e5": d["env_obs"]}, {"a4": 7})
     assert policy(torch.randn(1, d["agent_obs"]), torch.randn(1, d["env_obs"]), "a4", "e5").shape == (1, 8, 7)
+
+
+# -- shared stems and heads, the MLP policy, the registry ---------------------------------------------------
+SHARING = {
+    "agent": {"a1": "robot", "a4": "robot"},
+    "env": {"e1": "drawer", "e4": "push"},
+    "heads": {"a1": [["ee", 7], ["fetch", 5]], "a4": [["ee", 7]]},
+}
+
+
+def _cell_batches(per_cell: int = 3) -> list[dict]:
+    g = torch.Generator().manual_seed(0)
+    out = []
+    for a, e in (("a1", "e1"), ("a4", "e1"), ("a4", "e4"), ("a1", "e4")):
+        n = 12 if a == "a1" else 7
+        out.append(
+            {
+                "agent": a,
+                "env": e,
+                "agent_obs": torch.randn(per_cell, 7, generator=g),
+                "env_obs": torch.randn(per_cell, 6, generator=g),
+                "actions": torch.rand(per_cell, 2, n, generator=g) * 2 - 1,
+                "valid": torch.ones(per_cell, 2, dtype=torch.bool),
+            }
+        )
+    return out
+
+
+@pytest.mark.parametrize("policy", ["hpt", "mlp"])
+def test_shared_modules_are_one_object_and_batched_forward_matches(policy: str) -> None:
+    from modp_bench.policies import build_policy_model
+
+    model = {"hpt": {"d_model": 32, "n_blocks": 1, "n_heads": 4, "horizon": 2}, "mlp": {"width": 32, "horizon": 2}}
+    dims = ({"a1": 7, "a4": 7}, {"e1": 6, "e4": 6}, {"a1": 12, "a4": 7})
+    torch.manual_seed(0)
+    p = build_policy_model(policy, model[policy], dims, SHARING)
+    stems = p.agent_stems if policy == "hpt" else p.agent_in
+    assert stems["a1"] is stems["a4"]
+    assert p.heads["a1"].parts[0] is p.heads["a4"]  # the shared end-effector head
+    batches = _cell_batches()
+    batched = p.forward_cells(batches)
+    for b, y in zip(batches, batched, strict=True):
+        assert y.shape == b["actions"].shape
+        assert torch.allclose(y, p(b["agent_obs"], b["env_obs"], b["agent"], b["env"]), atol=1e-6)
+    loss, _ = p.compute_loss(batches)
+    loss.backward()
+    shared = p.heads["a4"][0].weight if policy == "hpt" else p.heads["a4"].weight
+    assert shared.grad is not None and shared.grad.abs().sum() > 0
+
+
+def test_unknown_policy_and_bad_model_values_are_one_line() -> None:
+    from modp_bench.errors import BenchError
+    from modp_bench.policies import build_policy_model
+
+    dims = ({"a4": 7}, {"e4": 6}, {"a4": 7})
+    with pytest.raises(BenchError, match="policy: unknown policy 'nope'"):
+        build_policy_model("nope", {}, dims, None, "x.yaml")
+    with pytest.raises(BenchError, match="model.width: expected int"):
+        build_policy_model("mlp", {"width": "wide"}, dims, None, "x.yaml")
+    with pytest.raises(BenchError, match="not divisible"):
+        build_policy_model("hpt", {"d_model": 30, "n_heads": 4}, dims, None, "x.yaml")

@@ -186,6 +186,34 @@ def test_tiny_end_to_end_run_resume_and_expert(tiny, tmp_path: Path) -> None:
     assert me["train_steps"] == 0 and me["cells"]["a5:e5"]["successes_once"] == 2
 
 
+@pytest.mark.sim
+@pytest.mark.parametrize("interface", ["per-agent", "shared"])
+def test_mlp_runs_end_to_end_under_each_interface(tiny, interface: str) -> None:
+    collect_tiny(tiny, "a4:e4,a4:e5,a5:e4")
+    r = run_cli(*run_args(tiny, "mlp"), *TINY, "--set", f"interface={interface}", "--set", "eval.seeds=selection")
+    assert r.returncode == 0, r.stderr[-3000:]
+    run = tiny["out"] / "canonical" / "cross-domain" / "mlp" / "seed0"
+    m = json.loads((run / "metrics.json").read_text())
+    assert m["method"] == "mlp" and m["interface"] == interface and m["eval_seeds"] == "selection"
+    assert m["cells"]["a5:e5"]["episodes"] == 2
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    assert cfg["policy"] == "mlp" and cfg["interface"] == interface and cfg["train"]["batch_per_cell"] == 4
+    done = json.loads((run / "eval_cells.json").read_text())
+    assert done["seed_set"] == "selection"
+
+
+def test_bad_interface_and_seed_set_exit_2_and_write_nothing(tiny) -> None:
+    for bad, msg in [
+        (["--set", "interface=joint"], "interface: unknown interface 'joint'"),
+        (["--set", "eval.seeds=test"], "eval.seeds: expected one of evaluation, selection"),
+        (["--set", "train.batch_per_cell=-1"], "train.batch_per_cell"),
+    ]:
+        r = _invoke([*run_args(tiny, "mlp"), *bad])
+        assert r.exit_code == 2, (bad, r.output)
+        assert msg in " ".join(r.output.split()), (bad, r.output)
+    assert not tiny["out"].exists()
+
+
 # -- --init (no simulator) ----------------------------------------------------------------------------------------
 def _hpt_format_trunk(trunk, prefix: str = "trunk.") -> dict:
     """Our trunk's weights under liruiw/HPT's ``trunk.pth`` names (SimpleTransformer with add_bias_kv)."""
