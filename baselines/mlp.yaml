@@ -12,7 +12,10 @@ model_sizes:
   default: {width: 256, n_layers: 3, horizon: 1, dropout: 0.0, smooth_l1_beta: 0.05}
 
 train:
-  steps: 3000
+  # 300, chosen on the selection episodes (docs/interface.md, "The MLP's steps"): longer training fits the
+  # training cells and loses the held-out ones (mean selection success over the groups: 100 steps 0.43,
+  # 300 0.46, 1000 0.30, 3000 0.21).
+  steps: 300
   batch_size: 80
   batch_per_cell: 64      # samples per training cell per step (the batch grows with the cells)
   lr: 1.0e-3
