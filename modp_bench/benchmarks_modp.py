@@ -1,4 +1,4 @@
-"""``modp-bench bench modp``: MoDP's step-cost bars, measured side by side in one process (issue 5).
+"""``modp-bench bench modp``: MoDP's step-cost bars, measured side by side in one process.
 
 Bars (not tests — timings depend on the machine and its load):
 

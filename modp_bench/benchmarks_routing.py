@@ -400,8 +400,7 @@ def _result(loaded, run_dir, grid, grid_file, cells, episodes, stop, parallel, k
     run_prov = metrics.get("provenance") or {}
     return {
         "bench": "routing",
-        "bar": "issue 5, bar 3: on one group the default top-k routing matches exact routing's success within "
-        "the 95% interval",
+        "bar": "on one group the default top-k routing matches exact routing's success within the 95% interval",
         "run": {
             "dir": str(run_dir),
             "method": cfg.get("method"),

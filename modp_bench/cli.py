@@ -75,9 +75,9 @@ def grid_cmd(
 
 @command("make-splits")
 def make_splits(
-    protocol: str = typer.Option("canonical", "--protocol", help="paper | canonical"),
-    seed: int = typer.Option(0, "--seed"),
-    out: Path = typer.Option(Path("splits"), "--out"),
+    protocol: str = typer.Option("canonical", "--protocol", help="paper (Table 2's lists) | canonical"),
+    seed: int = typer.Option(0, "--seed", help="Seed of the canonical protocol's draw."),
+    out: Path = typer.Option(Path("splits"), "--out", help="Folder for <protocol>/<group>.yaml."),
     force: bool = typer.Option(False, "--force", help="Overwrite split files that differ."),
     grid: Path | None = GRID_OPT,
 ) -> None:
@@ -100,10 +100,10 @@ def check_splits(
 
 @command()
 def experts(
-    cells: str = typer.Option("all", "--cells"),
-    episodes: int = typer.Option(50, "--episodes"),
-    out: Path = typer.Option(Path("results"), "--out"),
-    workers: int = typer.Option(1, "--workers"),
+    cells: str = typer.Option("all", "--cells", help="Cells: all, or a1:e4,a2:* ..."),
+    episodes: int = typer.Option(50, "--episodes", help="Episodes per cell."),
+    out: Path = typer.Option(Path("results"), "--out", help="Folder for experts.md and experts.csv."),
+    workers: int = typer.Option(1, "--workers", help="Cells run in parallel processes."),
     grid: Path | None = GRID_OPT,
 ) -> None:
     """Run the scripted expert in each cell; write results/experts.md and experts.csv."""
@@ -117,8 +117,8 @@ def collect(
     suite: str = typer.Option("grid", "--suite", help="grid | metaworld"),
     cells: str = typer.Option("all", "--cells", help="grid suite: cells"),
     tasks: str = typer.Option("mt21", "--tasks", help="metaworld suite: mt21 or name,name"),
-    episodes: int = typer.Option(None, "--episodes", help="Successful demos per cell/task."),
-    workers: int = typer.Option(1, "--workers"),
+    episodes: int = typer.Option(None, "--episodes", help="Successful demos per cell/task [default: 50]."),
+    workers: int = typer.Option(1, "--workers", help="Cells / tasks collected in parallel processes."),
     out: Path = typer.Option(None, "--out", help="Default data/demos (grid) or data/metaworld."),
     grid: Path | None = GRID_OPT,
 ) -> None:
@@ -147,20 +147,24 @@ def _parse_sets(values: list[str]) -> dict[str, str]:
 
 @command()
 def run(
-    method: str = typer.Option(..., "--method", help="hpt | modp | expert | oracle | modp-no-... (baselines/)"),
+    method: str = typer.Option(
+        ..., "--method", help="A method file of baselines/: hpt, mlp, modp, oracle, expert, ..."
+    ),
     group: str = typer.Option("cross-domain", "--group", help="in-domain | cross-agent | cross-env | cross-domain"),
     suite: str = typer.Option("grid", "--suite", help="grid | metaworld"),
-    protocol: str = typer.Option("canonical", "--protocol"),
-    seed: int = typer.Option(0, "--seed"),
+    protocol: str = typer.Option("canonical", "--protocol", help="canonical | paper (which splits/ folder)."),
+    seed: int = typer.Option(0, "--seed", help="Training seed (every RNG of the run)."),
     profile: str = typer.Option("quick", "--profile", help="quick (2-core CPU) | paper (GPU)"),
     steps: int = typer.Option(None, "--steps", help="Override training steps."),
     episodes: int = typer.Option(30, "--episodes", help="Evaluation episodes per held-out cell/task."),
     out: Path = typer.Option(None, "--out", help="Default results/runs (grid) or results/metaworld/runs."),
-    demos: Path = typer.Option(None, "--demos", help="Demonstrations folder."),
-    splits_dir: Path = typer.Option(Path("splits"), "--splits"),
+    demos: Path = typer.Option(None, "--demos", help="Demonstrations folder [default: data/demos]."),
+    splits_dir: Path = typer.Option(Path("splits"), "--splits", help="Folder of <protocol>/<group>.yaml."),
     init: Path = typer.Option(None, "--init", help="Load a pretrained HPT trunk from a local checkpoint."),
-    freeze_trunk: bool = typer.Option(False, "--freeze-trunk"),
-    sets: list[str] = typer.Option([], "--set", help="Config override, e.g. modp.num_prototypes=4"),
+    freeze_trunk: bool = typer.Option(False, "--freeze-trunk", help="Keep the (pretrained) trunk's weights fixed."),
+    sets: list[str] = typer.Option(
+        [], "--set", help="Config override, e.g. modp.num_prototypes=4 or interface=per-agent"
+    ),
     device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
     tasks: str = typer.Option("mt21", "--tasks", help="metaworld suite: mt21 or name,name"),
     grid: Path | None = GRID_OPT,
@@ -191,17 +195,19 @@ def run(
 
 @command()
 def sweep(
-    protocol: str = typer.Option("canonical", "--protocol"),
-    groups: str = typer.Option("all", "--groups"),
-    methods: str = typer.Option("hpt,modp", "--methods"),
-    seeds: str = typer.Option(",".join(map(str, DEFAULT_RUN_SEEDS)), "--seeds"),
-    workers: int = typer.Option(1, "--workers"),
+    protocol: str = typer.Option("canonical", "--protocol", help="canonical | paper"),
+    groups: str = typer.Option("all", "--groups", help="all, or in-domain,cross-agent,cross-env,cross-domain"),
+    methods: str = typer.Option("hpt,modp", "--methods", help="Comma list of method files of baselines/."),
+    seeds: str = typer.Option(
+        ",".join(map(str, DEFAULT_RUN_SEEDS)), "--seeds", help="Comma list or LOW-HIGH, e.g. 0-2."
+    ),
+    workers: int = typer.Option(1, "--workers", help="Runs at a time (each gets cpu_count // workers threads)."),
     backend: str = typer.Option("local", "--backend", help="local | ray"),
     address: str = typer.Option(None, "--address", help="Ray cluster address (backend ray)."),
-    profile: str = typer.Option("quick", "--profile"),
-    episodes: int = typer.Option(30, "--episodes"),
-    out: Path = typer.Option(Path("results/runs"), "--out"),
-    sets: list[str] = typer.Option([], "--set"),
+    profile: str = typer.Option("quick", "--profile", help="quick (2-core CPU) | paper (GPU)"),
+    episodes: int = typer.Option(30, "--episodes", help="Evaluation episodes per held-out cell."),
+    out: Path = typer.Option(Path("results/runs"), "--out", help="Runs folder."),
+    sets: list[str] = typer.Option([], "--set", help="Config override passed to every run, e.g. interface=shared."),
 ) -> None:
     """Run every (group, method, seed) not already complete, each in its own process."""
     from .sweep import sweep_cmd
@@ -238,15 +244,16 @@ def report(
 def bench(
     what: str = typer.Argument(
         "train",
-        help="train (steps/s per model size) | modp (MoDP step-cost bars) | routing (top-k vs exact, --run)",
+        help="train (hpt, modp, mlp: samples/s, CPU per sample) | modp (MoDP step-cost bars) | routing (top-k "
+        "vs exact, --run)",
     ),
-    steps: int = typer.Option(20, "--steps"),
-    out: Path = typer.Option(Path("results"), "--out"),
+    steps: int = typer.Option(20, "--steps", help="train / modp: timed optimiser steps."),
+    out: Path = typer.Option(Path("results"), "--out", help="Folder for the bench_*.md file."),
     run: Path | None = typer.Option(None, "--run", help="routing: a finished MoDP run folder (read only)."),
     episodes: int = typer.Option(30, "--episodes", help="routing: evaluation episodes per held-out cell and mode."),
     grid: Path | None = GRID_OPT,
 ) -> None:
-    """Micro-benchmarks (not tests): training steps/s per model size, MoDP routing costs, top-k vs exact."""
+    """Micro-benchmarks (not tests): training speed per method, MoDP routing costs, top-k vs exact."""
     from .benchmarks import bench_cmd
 
     bench_cmd(what=what, steps=steps, out=out, run=run, episodes=episodes, grid_path=grid)

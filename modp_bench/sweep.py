@@ -14,9 +14,9 @@ Backends
                because each task writes its run folder where the driver will read it. Ray is optional:
                ``pip install modp-bench[ray]``.
 
-Order: MoDP and its ablations start from the HPT model of the same group and seed (pi_base, issue 5), so a
-``modp*`` run waits for the ``hpt`` run of its (group, seed) when that run is part of the same sweep; if the HPT
-run fails, the MoDP run is not started and counts as failed. Runs are queued seed-major (every group's seed 0
+Order: a method whose YAML names a ``base_method`` (MoDP and its ablations start from pi_base, the HPT model of
+the same group and seed) waits for that run of its (group, seed) when it is part of the same sweep; if the base
+run fails, the dependent run is not started and counts as failed. Runs are queued seed-major (every group's seed 0
 first), so a sweep cut short still leaves complete seeds.
 """
 

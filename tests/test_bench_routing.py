@@ -1,4 +1,4 @@
-"""``modp-bench bench routing`` (issue 5, bar 3): loading a MoDP run folder, the two routings, bad input, and a
+"""``modp-bench bench routing``: loading a MoDP run folder, the two routings, bad input, and a
 tiny real run through the CLI (2x2 sub-grid, as tests/test_modp.py's end-to-end test)."""
 
 from __future__ import annotations

@@ -27,7 +27,7 @@ from ..errors import BenchError
 from ..grid.config import cell_key, load_grid
 from ..seeds import eval_seeds
 
-BAR = 0.9  # required success rate per cell (issue bar, docs/experts.md)
+BAR = 0.9  # required success rate per cell (docs/experts.md)
 PARTIAL = "experts.partial.json"
 
 
