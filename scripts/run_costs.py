@@ -18,7 +18,7 @@ from pathlib import Path
 from modp_bench.provenance import collect, markdown_footer
 
 GROUPS = ("in-domain", "cross-agent", "cross-env", "cross-domain")
-METHODS = ("hpt", "modp", "oracle", "expert")
+METHODS = ("hpt", "hpt-equal-steps", "modp", "mlp", "oracle", "expert")
 
 
 def rows(runs: Path, protocol: str) -> list[dict]:
@@ -36,6 +36,7 @@ def rows(runs: Path, protocol: str) -> list[dict]:
                 "train_s": float(t.get("train_s", 0.0)),
                 "samples_per_s": float(t.get("samples_per_s", 0.0)),
                 "eval_s": float(t.get("eval_s", 0.0)),
+                "eval_steps_per_s": float(t.get("eval_env_steps_per_s", 0.0)),
                 "once": m["avg_success_once"],
                 "at_end": m["avg_success_at_end"],
             }
@@ -58,15 +59,19 @@ def main(argv: list[str] | None = None) -> int:
     if not table:
         print(f"error: {args.runs / args.protocol}: no complete run folders", file=sys.stderr)
         return 2
-    print("| group | method | seed | train_s | samples/s | eval_s | train + eval | avg success_once / at_end |")
-    print("|---|---|---:|---:|---:|---:|---:|---|")
+    print(
+        "| group | method | seed | train_s | samples/s | eval_s | eval env steps/s | train + eval "
+        "| avg success_once / at_end |"
+    )
+    print("|---|---|---:|---:|---:|---:|---:|---:|---|")
     per_method: dict[str, list[float]] = defaultdict(list)
     for r in table:
         total = r["train_s"] + r["eval_s"]
         per_method[r["method"]].append(total)
         print(
             f"| {r['group']} | {r['method']} | {r['seed']} | {r['train_s']:.0f} | {r['samples_per_s']:.0f} | "
-            f"{r['eval_s']:.0f} | {total / 60:.1f} min | {r['once']:.2f} / {r['at_end']:.2f} |"
+            f"{r['eval_s']:.0f} | {r['eval_steps_per_s']:.0f} | {total / 60:.1f} min | "
+            f"{r['once']:.2f} / {r['at_end']:.2f} |"
         )
     print()
     for method, totals in per_method.items():
