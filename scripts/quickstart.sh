@@ -2,7 +2,8 @@
 # The small default job: check the installation and the 25-cell grid, write the splits, collect demonstrations,
 # train the MLP baseline on the cross-agent group (robots evaluated on envs they never did, each seen with other
 # robots), and evaluate it on the held-out cells beside its oracle (trained on those cells too) and the scripted
-# experts. About 10-15 minutes on a 2-core CPU. Everything goes under results/quickstart/ and data/quickstart/.
+# experts. 10.7 CPU-minutes measured (its wall time on an idle 2-core machine was not measured).
+# Everything goes under results/quickstart/ and data/quickstart/.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 MB=.venv/bin/modp-bench
