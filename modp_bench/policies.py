@@ -7,8 +7,8 @@ A method YAML names its policy (``policy: hpt``); the policy's Python file regis
 
 ``build(cfg, dims, sharing)`` gets the typed ``model:`` section, ``(agent_dims, env_dims, action_dims)`` and the
 interface's sharing (:mod:`modp_bench.interface`). A run's checkpoint keeps the policy name, model section,
-dims and sharing, so :func:`build_from_checkpoint` rebuilds any registered policy. ``modp`` (built on a finished
-base run) and ``expert`` (nothing trained) are handled by :mod:`modp_bench.run`.
+dims and sharing, which :func:`build_policy_model` needs to rebuild it (``run.load_hpt_run``). ``modp`` (built
+on a finished base run) and ``expert`` (nothing trained) are handled by :mod:`modp_bench.run`.
 """
 
 from __future__ import annotations
@@ -75,13 +75,6 @@ def build_policy_model(name: str, model: dict[str, Any], dims: tuple, sharing: d
         return spec.build(cfg, tuple(dims), sharing)
     except (ValueError, AssertionError) as exc:
         raise BenchError(f"cannot build {name} ({exc})", file, "model") from None
-
-
-def build_from_checkpoint(extra: dict[str, Any], file: Path | str) -> nn.Module:
-    """The untrained policy a checkpoint's ``extra`` describes (load its ``model`` state into it)."""
-    return build_policy_model(
-        str(extra.get("policy")), dict(extra["model"]), tuple(extra["dims"]), extra.get("sharing"), file
-    )
 
 
 _BUILTIN_DONE = False

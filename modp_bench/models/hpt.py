@@ -11,7 +11,7 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
-from .keyed import chunk_loss, grouped_call, keyed_heads, keyed_modules
+from .keyed import chunk_loss, chunk_output, grouped_call, keyed_heads, keyed_modules, mean_cell_loss
 from .stems import CrossAttentionStem
 from .trunk import FFNWeights, Trunk
 
@@ -87,7 +87,7 @@ class HPTPolicy(nn.Module):
 
     def head_output(self, raw: torch.Tensor, agent: str) -> torch.Tensor:
         """A head's raw output ``[*, H * A]`` as the action chunk ``[*, H, A]`` in (-1, 1)."""
-        return torch.tanh(raw).view(*raw.shape[:-1], self.cfg.horizon, self.action_dims[agent])
+        return chunk_output(raw, self.cfg.horizon, self.action_dims[agent])
 
     def forward(
         self,
@@ -120,10 +120,7 @@ class HPTPolicy(nn.Module):
 
     def compute_loss(self, batches: list[dict]) -> tuple[torch.Tensor, dict[str, float]]:
         """Mean over cells of each cell's loss (batches are balanced across training cells)."""
-        preds = self.forward_cells(batches)
-        losses = [self.action_loss(p, b["actions"], b["valid"]) for p, b in zip(preds, batches, strict=True)]
-        loss = torch.stack(losses).mean()
-        return loss, {"loss": float(loss.detach()), "action_loss": float(loss.detach())}
+        return mean_cell_loss(self.forward_cells(batches), batches, self.cfg.smooth_l1_beta)
 
     @torch.no_grad()
     def act(self, agent_obs: torch.Tensor, env_obs: torch.Tensor, agent: str, env: str) -> torch.Tensor:

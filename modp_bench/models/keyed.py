@@ -97,6 +97,19 @@ def grouped_call(modules: nn.ModuleDict, ids: list[str], xs: list[torch.Tensor],
     return out
 
 
+def chunk_output(raw: torch.Tensor, horizon: int, action_dim: int) -> torch.Tensor:
+    """A head's raw output ``[*, H * A]`` as the action chunk ``[*, H, A]`` in (-1, 1)."""
+    return torch.tanh(raw).view(*raw.shape[:-1], horizon, action_dim)
+
+
+def mean_cell_loss(preds: list[torch.Tensor], batches: list[dict], beta: float):
+    """Mean over cells of each cell's :func:`chunk_loss` (batches are balanced across training cells), and the
+    logs ``{"loss", "action_loss"}``."""
+    losses = [chunk_loss(p, b["actions"], b["valid"], beta) for p, b in zip(preds, batches, strict=True)]
+    loss = torch.stack(losses).mean()
+    return loss, {"loss": float(loss.detach()), "action_loss": float(loss.detach())}
+
+
 def chunk_loss(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor, beta: float) -> torch.Tensor:
     """Smooth-L1 (β = ``beta``) over valid chunk steps, as HPT; ``pred``/``target`` ``[B, H, A]``."""
     per = F.smooth_l1_loss(pred, target, beta=beta, reduction="none").mean(-1)

@@ -12,7 +12,7 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
-from .keyed import chunk_loss, grouped_call, keyed_heads, keyed_modules
+from .keyed import chunk_output, grouped_call, keyed_heads, keyed_modules, mean_cell_loss
 
 
 @dataclass
@@ -57,7 +57,7 @@ class MLPPolicy(nn.Module):
         self.heads = keyed_heads(action_dims, sharing and sharing["heads"], cfg.horizon, lambda n: nn.Linear(w, n))
 
     def head_output(self, raw: torch.Tensor, agent: str) -> torch.Tensor:
-        return torch.tanh(raw).view(*raw.shape[:-1], self.cfg.horizon, self.action_dims[agent])
+        return chunk_output(raw, self.cfg.horizon, self.action_dims[agent])
 
     def forward(self, agent_obs: torch.Tensor, env_obs: torch.Tensor, agent: str, env: str) -> torch.Tensor:
         """Normalised action chunk ``[B, H, A]`` for one cell."""
@@ -75,13 +75,7 @@ class MLPPolicy(nn.Module):
 
     def compute_loss(self, batches: list[dict]) -> tuple[torch.Tensor, dict[str, float]]:
         """Mean over cells of each cell's smooth-L1 chunk loss (batches are balanced across training cells)."""
-        preds = self.forward_cells(batches)
-        losses = [
-            chunk_loss(p, b["actions"], b["valid"], self.cfg.smooth_l1_beta)
-            for p, b in zip(preds, batches, strict=True)
-        ]
-        loss = torch.stack(losses).mean()
-        return loss, {"loss": float(loss.detach()), "action_loss": float(loss.detach())}
+        return mean_cell_loss(self.forward_cells(batches), batches, self.cfg.smooth_l1_beta)
 
     @torch.no_grad()
     def act(self, agent_obs: torch.Tensor, env_obs: torch.Tensor, agent: str, env: str) -> torch.Tensor:
