@@ -196,3 +196,36 @@ def test_a2_limits_bind_during_expert_episodes(sim, env_id: str) -> None:
     ]
     assert touched, f"no narrowed joint of a2 reached its bound in {env_id}"
     assert not np.allclose(qpos["a1"][1], q2, atol=1e-3)
+
+
+@pytest.mark.sim
+@pytest.mark.parametrize(("agent", "env"), [("a5", "e5"), ("a4", "e1")], ids=["a5:e5", "a4:e1"])
+def test_expert_closing_ends_when_the_observation_says_so(sim, agent, env):
+    """Phase changes follow the observation (docs/experts.md): PlaceSphere never holds the closed gripper on a
+    sphere the observation reports grasped; a drawer expert holds at most one step at the final opening."""
+    from modp_bench.experts import expert_for
+    from modp_bench.interface import get_interface, obs_arrays
+
+    interface = get_interface("shared", GRID)
+    e = sim.make_cell_env(GRID, agent, env)
+    try:
+        expert = expert_for(GRID, agent, env)
+        obs, _ = e.reset(seed=EVAL_SEED_START)
+        expert.reset(e, EVAL_SEED_START)
+        closing = []  # (agent features, env features) of the observations that got a closing-phase action
+        for _ in range(GRID.envs[env].max_episode_steps):
+            action = expert.act(e, obs)
+            if expert.phase == "close":
+                closing.append(interface.encode_obs(obs_arrays(obs), agent, env))
+            obs, _, _, _, info = e.step(action)
+            if bool(info["success"][0]):
+                break
+        assert bool(info["success"][0]) and closing
+        if env == "e5":
+            assert all(float(env_f[0, -1]) < 0.5 for _, env_f in closing)  # is_grasped is the last env feature
+        else:
+            openings = [float(agent_f[0, -1]) for agent_f, _ in closing]  # the opening is the last agent feature
+            at_rest = [i for i in range(1, len(openings)) if abs(openings[i] - openings[i - 1]) < 0.01]
+            assert len(at_rest) <= 1, openings
+    finally:
+        e.close()

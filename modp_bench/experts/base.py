@@ -179,6 +179,16 @@ class RobotIO:
         if self.has_base:
             self._root_rot = None
 
+    def opening(self) -> float:
+        """The gripper's opening, 0 closed .. 1 open: the measure the shared interface gives the policies
+        (``modp_bench.interface``, from the family's finger joints in ``grid/families.py``)."""
+        from ..grid.envs.drawer import robot_family
+        from ..grid.families import GRIPPERS
+
+        g = GRIPPERS[robot_family(self.agent.uid)]
+        q = _np(self.agent.robot.get_qpos()).reshape(-1)
+        return float((q[list(g.qpos)].mean() - g.q_closed) / (g.q_open - g.q_closed))
+
     def tcp_pose(self) -> tuple[np.ndarray, np.ndarray]:
         if self._tcp is None:
             self._tcp = pose_of(self.tcp)

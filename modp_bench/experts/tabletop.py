@@ -84,8 +84,9 @@ class PlaceSphereExpert(Expert):
     family = "place_sphere"
     hover = 0.07  # m, pad height above the sphere centre before the descent
     carry = 0.04  # m, sphere height above its resting height in the bin while carried (rim: 1.25 cm)
-    close_steps = 6
+    close_steps = 6  # cap: lift after this many closing steps even if the grasp test has not fired
     open_steps = 4
+    release_height = 0.010  # m above the resting height: release here (the bin rim is 1.25 cm high)
     pad_span = 0.02
     mobile_pitch = (0.95, 60.0, 1.10, 30.0)
 
@@ -101,58 +102,65 @@ class PlaceSphereExpert(Expert):
         g = io.gripper
         sphere, _ = pose_of(u.obj)
         bin_p, _ = pose_of(u.bin)
-        # Fetch re-pitches with the distance of the sphere (carried or not) or, once over it, of the bin.
-        q = self.hand_orientation(bin_p if self.phase in ("lower", "release", "retreat") else sphere)
         tcp, _ = io.tcp_pose()
         r = float(u.radius)
         rest_z = bin_p[2] + float(u.block_half_size[0]) + r  # sphere centre when resting in the bin
+        grasped = bool(np.asarray(u.agent.is_grasping(u.obj)).reshape(-1)[0])
+        off = io.tip_offset(self.pad_span)
+        pad = tcp + off
+        off_xy = float(np.linalg.norm(sphere[:2] - bin_p[:2]))
 
-        if self.phase in ("above", "descend", "close"):
-            off = io.tip_offset(self.pad_span)
-            pad = tcp + off
-            if self.phase == "above":
-                target = sphere + np.array([0.0, 0.0, self.hover])
-                if np.linalg.norm(pad[:2] - sphere[:2]) < 0.008:
-                    self.phase = "descend"
-                return io.action(io.arm_action(target - off, q), g.open)
-            if self.phase == "descend":
-                if np.linalg.norm(pad - sphere) < 0.006:
-                    self.phase, self.count = "close", 0
-                return io.action(io.arm_action(sphere - off, q, max_step=0.04), g.open)
-            self.count += 1
-            if self.count >= self.close_steps:
-                self.phase = "lift"
-            return io.action(io.arm_action(sphere - off, q), g.closed)
-        if self.phase == "lift":
-            target = np.array([tcp[0], tcp[1], tcp[2] + (rest_z + self.carry - sphere[2])])
-            if sphere[2] > rest_z + self.carry - 0.02:
-                self.phase = "transfer"
-            return io.action(io.arm_action(target, q, max_step=0.05), g.closed)
-        if self.phase == "transfer":
-            want = np.array([bin_p[0], bin_p[1], rest_z + self.carry])
+        # Phase changes first, then the action of the phase reached: the state at which a change fires gets
+        # the new phase's action, and changes follow what the policies observe (the grasp test, the sphere's
+        # height) rather than step counts, so the demonstrations are a function of the observation
+        # (docs/experts.md). The step counts are caps only.
+        if self.phase == "above" and np.linalg.norm(pad[:2] - sphere[:2]) < 0.008:
+            self.phase = "descend"
+        if self.phase == "descend" and np.linalg.norm(pad - sphere) < 0.006:
+            self.phase, self.count = "close", 0
+        if self.phase == "close" and (grasped or self.count >= self.close_steps):
+            self.phase = "lift"
+        if self.phase == "lift" and sphere[2] > rest_z + self.carry - 0.02:
+            self.phase = "transfer"
+        if self.phase == "transfer" and off_xy < 0.002:
             # Over the bin and done re-pitching (the hand's rotation would swing the sphere while lowering).
-            settled = np.linalg.norm(rotation_vector(io.tcp_pose()[1], self.hand_orientation(bin_p))) < 0.05
-            if np.linalg.norm(sphere[:2] - bin_p[:2]) < 0.002 and settled:
+            if np.linalg.norm(rotation_vector(io.tcp_pose()[1], self.hand_orientation(bin_p))) < 0.05:
                 self.phase, self.count, self.last_z = "lower", 0, float(sphere[2])
-            return io.action(io.arm_action(tcp + (want - sphere), q, max_step=0.05), g.closed)
         if self.phase == "lower":
             # Release low enough that the sphere cannot bounce out, or where the descent stalls on the rim
             # (Fetch's pitched fingers touch the bin's side walls ~1 cm above the resting height); the
             # sphere-sized hole then centres it, so a stalled release tolerates a few mm more offset.
-            want = np.array([bin_p[0], bin_p[1], rest_z + 0.003])
             self.count = self.count + 1 if sphere[2] > self.last_z - 0.001 else 0
-            self.last_z = min(self.last_z, sphere[2])
-            off_xy = float(np.linalg.norm(sphere[:2] - bin_p[:2]))
-            low = sphere[2] < rest_z + 0.006 and off_xy < 0.003
+            self.last_z = min(self.last_z, float(sphere[2]))
+            low = sphere[2] < rest_z + self.release_height and off_xy < 0.003
             stalled = self.count >= 3 and sphere[2] < rest_z + 0.015 and off_xy < 0.006
             if low or stalled:
                 self.phase, self.count = "release", 0
+        if self.phase == "release" and self.count >= self.open_steps:
+            self.phase = "retreat"
+
+        # Fetch re-pitches with the distance of the sphere (carried or not) or, once over it, of the bin.
+        q = self.hand_orientation(bin_p if self.phase in ("lower", "release", "retreat") else sphere)
+        if self.phase == "above":
+            target = sphere + np.array([0.0, 0.0, self.hover])
+            return io.action(io.arm_action(target - off, q), g.open)
+        if self.phase == "descend":
+            return io.action(io.arm_action(sphere - off, q, max_step=0.04), g.open)
+        if self.phase == "close":
+            self.count += 1
+            return io.action(io.arm_action(sphere - off, q), g.closed)
+        if self.phase == "lift":
+            target = np.array([tcp[0], tcp[1], tcp[2] + (rest_z + self.carry - sphere[2])])
+            return io.action(io.arm_action(target, q, max_step=0.05), g.closed)
+        if self.phase == "transfer":
+            want = np.array([bin_p[0], bin_p[1], rest_z + self.carry])
+            return io.action(io.arm_action(tcp + (want - sphere), q, max_step=0.05), g.closed)
+        if self.phase == "lower":
+            want = np.array([bin_p[0], bin_p[1], rest_z + 0.003])
             step = 0.02 if sphere[2] > rest_z + 0.02 else 0.008
             return io.action(io.arm_action(tcp + (want - sphere), q, max_step=step), g.closed)
         if self.phase == "release":
             self.count += 1
-            if self.count >= self.open_steps:
-                self.phase = "retreat"
             return io.action(io.arm_action(tcp, q), g.open)
         target = np.array([tcp[0], tcp[1], rest_z + self.hover])
         return io.action(io.arm_action(target, q, max_step=0.03), g.open)
