@@ -156,7 +156,9 @@ def run(
     seed: int = typer.Option(0, "--seed", help="Training seed (every RNG of the run)."),
     profile: str = typer.Option("quick", "--profile", help="quick (2-core CPU) | paper (GPU)"),
     steps: int = typer.Option(None, "--steps", help="Override training steps."),
-    episodes: int = typer.Option(30, "--episodes", help="Evaluation episodes per held-out cell/task."),
+    episodes: int = typer.Option(
+        None, "--episodes", help="Evaluation episodes per held-out cell/task [default: the method's eval.episodes]."
+    ),
     out: Path = typer.Option(None, "--out", help="Default results/runs (grid) or results/metaworld/runs."),
     demos: Path = typer.Option(None, "--demos", help="Demonstrations folder [default: data/demos]."),
     splits_dir: Path = typer.Option(Path("splits"), "--splits", help="Folder of <protocol>/<group>.yaml."),
@@ -205,7 +207,9 @@ def sweep(
     backend: str = typer.Option("local", "--backend", help="local | ray"),
     address: str = typer.Option(None, "--address", help="Ray cluster address (backend ray)."),
     profile: str = typer.Option("quick", "--profile", help="quick (2-core CPU) | paper (GPU)"),
-    episodes: int = typer.Option(30, "--episodes", help="Evaluation episodes per held-out cell."),
+    episodes: int = typer.Option(
+        None, "--episodes", help="Evaluation episodes per held-out cell [default: each method's eval.episodes]."
+    ),
     out: Path = typer.Option(Path("results/runs"), "--out", help="Runs folder."),
     sets: list[str] = typer.Option([], "--set", help="Config override passed to every run, e.g. interface=shared."),
 ) -> None:

@@ -77,6 +77,13 @@ def build_policy_model(name: str, model: dict[str, Any], dims: tuple, sharing: d
         raise BenchError(f"cannot build {name} ({exc})", file, "model") from None
 
 
+def check_model(name: str, model: dict[str, Any], file=None) -> None:
+    """Build policy ``name`` from its ``model:`` section on one tiny agent / env (before any run folder is
+    written): wrong types, unknown keys and sizes the model cannot be built with are a BenchError naming
+    ``model``."""
+    build_policy_model(name, model, ({"a": 3}, {"e": 3}, {"a": 2}), None, file)
+
+
 _BUILTIN_DONE = False
 
 

@@ -276,7 +276,7 @@ def run_cmd(
     seed: int = 0,
     profile: str = "quick",
     steps: int | None = None,
-    episodes: int = 30,
+    episodes: int | None = None,
     out: Path | None = None,
     demos: Path | None = None,
     splits_dir: Path = Path("splits"),
@@ -336,13 +336,11 @@ def run_cmd(
         for a, e in training_cells(cfg, split) + list(split.test):
             interface.agent_key(a), interface.env_key(e)  # an agent family or env the interface lacks: BenchError
         # the training and model sections are checked before anything is written
-        from .policies import get_policy_spec
+        from .policies import check_model
         from .train import TrainConfig
 
         TrainConfig.from_dict(cfg["train"], str(method_file))
-        get_policy_spec("hpt" if cfg["policy"] == "modp" else cfg["policy"], method_file).config(
-            cfg["model"], method_file
-        )
+        check_model("hpt" if cfg["policy"] == "modp" else cfg["policy"], cfg["model"], method_file)
     eval_cells = parse_eval_cells(cfg.get("eval", {}).get("cells", "all"), list(split.test), grid, method_file)
     dev = resolve_device(device)
     if init is not None and not Path(init).exists():

@@ -61,7 +61,7 @@ class RunSpec:
     method: str
     seed: int
     profile: str
-    episodes: int
+    episodes: int | None  # None: the method's eval.episodes
     out: Path
     overrides: tuple[tuple[str, str], ...] = ()
 
@@ -82,7 +82,9 @@ def run_argv(spec: RunSpec, python: str | None = None) -> list[str]:
     """The command line of one run: the real CLI in a fresh interpreter."""
     argv = [python or sys.executable, "-m", "modp_bench", "run", "--method", spec.method, "--group", spec.group]
     argv += ["--protocol", spec.protocol, "--seed", str(spec.seed), "--profile", spec.profile]
-    argv += ["--episodes", str(spec.episodes), "--out", str(spec.out)]
+    if spec.episodes is not None:
+        argv += ["--episodes", str(spec.episodes)]
+    argv += ["--out", str(spec.out)]
     for key, value in spec.overrides:
         argv += ["--set", f"{key}={value}"]
     return argv
@@ -273,16 +275,37 @@ def stale_reason(
     return None
 
 
+def check_methods(
+    methods: Sequence[str], profile: str, episodes: int | None, overrides: Mapping[str, str]
+) -> dict[str, int]:
+    """Resolve every method's config under ``profile`` and the ``--set`` overrides before any run starts (a bad
+    profile, key or value is one BenchError, not one failed run per job); returns each method's evaluation
+    episodes."""
+    from .methods import resolve_method
+    from .policies import check_model
+    from .train import TrainConfig
+
+    out = {}
+    for m in methods:
+        cfg, path = resolve_method(m, profile, None, episodes, dict(overrides))
+        if cfg["policy"] != "expert":
+            TrainConfig.from_dict(cfg["train"], str(path))
+            check_model("hpt" if cfg["policy"] == "modp" else cfg["policy"], cfg["model"], path)
+        out[m] = int(cfg.get("eval", {}).get("episodes", 30))
+    return out
+
+
 def plan(
     protocol: str,
     groups: Sequence[str],
     methods: Sequence[str],
     seeds: Sequence[int],
     profile: str,
-    episodes: int,
+    episodes: int | None,
     out: Path,
     overrides: Mapping[str, str],
     argv_builder: Callable[[RunSpec], list[str]],
+    expected_episodes: Mapping[str, int] | None = None,
 ) -> list[Job]:
     """Jobs in queue order (seed-major, base methods first), completed runs marked ``skipped``, a run that builds
     on a base run (``base_method``) depending on it."""
@@ -303,7 +326,8 @@ def plan(
                     diffs = []
                     if m.get("profile") not in (None, profile):
                         diffs.append(f"profile {m.get('profile')}")
-                    if eps and eps != {episodes}:
+                    want = episodes if episodes is not None else (expected_episodes or {}).get(method)
+                    if eps and want is not None and eps != {want}:
                         diffs.append(f"episodes {sorted(eps)}")
                     job.message = "complete already" + (f" ({', '.join(diffs)} != requested)" if diffs else "")
                     stale = stale_reason(spec, m, cache=hashes)
@@ -542,7 +566,7 @@ def sweep_cmd(
     backend: str,
     address: str | None,
     profile: str,
-    episodes: int,
+    episodes: int | None,
     out: Path,
     overrides: Mapping[str, str],
     *,
@@ -567,22 +591,25 @@ def sweep_cmd(
         raise BenchError(exc.message, None, "--protocol") from None
     if workers < 1:
         raise BenchError("must be at least 1", None, "--workers")
-    if episodes < 1:
+    if episodes is not None and episodes < 1:
         raise BenchError("must be at least 1", None, "--episodes")
     if backend not in ("local", "ray"):
         raise BenchError(f"unknown backend {backend!r} (known: local, ray)", None, "--backend")
     if address and backend != "ray":
         raise BenchError("only used with --backend ray", None, "--address")
+    method_list = parse_methods(methods)
+    expected = check_methods(method_list, profile, episodes, overrides)
     jobs = plan(
         protocol,
         parse_groups(groups),
-        parse_methods(methods),
+        method_list,
         parse_seeds(seeds),
         profile,
         episodes,
         Path(out),
         dict(overrides),
         argv_builder,
+        expected,
     )
     todo = [j for j in jobs if j.status == "queued"]
     title = f"modp-bench sweep --protocol {protocol} ({backend}, {workers} worker(s))"

@@ -80,6 +80,23 @@ def test_method_resolution_profiles_and_overrides() -> None:
         resolve_method("hpt", "quick", overrides={"model_size": "huge"})
 
 
+def test_episodes_option_overrides_the_method_file_only_when_given(tmp_path: Path, monkeypatch) -> None:
+    """`run` without --episodes evaluates eval.episodes of the method file; with it, the option wins."""
+    import modp_bench.run as run_mod
+
+    seen = []
+
+    def spy(method, profile, steps, episodes, overrides):
+        seen.append(resolve_method(method, profile, steps, episodes, overrides)[0]["eval"]["episodes"])
+        raise BenchError("stop here", None, "spy")
+
+    monkeypatch.setattr(run_mod, "resolve_method", spy)
+    for extra in ([], ["--episodes", "3"], ["--set", "eval.episodes=5"]):
+        r = CliRunner().invoke(app, ["run", "--method", "hpt", "--out", str(tmp_path), *extra])
+        assert r.exit_code == 2 and "stop here" in r.output, r.output
+    assert seen == [30, 3, 5]
+
+
 def test_modp_fine_tunes_fewer_steps_than_its_base_unless_steps_is_given() -> None:
     """Quick profile: pi_base trains 2500 steps, MoDP (and every ablation) 1000 on top; --steps sets both."""
     assert resolve_method("hpt", "quick")[0]["train"]["steps"] == 2500

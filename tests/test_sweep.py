@@ -108,7 +108,7 @@ def sweep(out: Path, build, **kw) -> tuple[int, str]:
         profile="quick",
         episodes=4,
         out=out,
-        overrides={"modp.gamma": "0.1"},
+        overrides={"train.lr": "0.001"},
     )
     args.update(kw)
     code = sw.sweep_cmd(**args, argv_builder=build, console=Console(file=buf, width=250), refresh_s=0.05)
@@ -164,7 +164,7 @@ def test_sweep_skips_complete_runs_runs_missing_ones_and_reports_failures(fake: 
     for method, seed in (("modp", 0), ("hpt", 2), ("modp", 2)):
         m = metrics(out, method, seed)
         assert m["complete"] is True
-        spec = sw.RunSpec("canonical", "cross-domain", method, seed, "quick", 4, out, (("modp.gamma", "0.1"),))
+        spec = sw.RunSpec("canonical", "cross-domain", method, seed, "quick", 4, out, (("train.lr", "0.001"),))
         assert m["fake"]["argv"] == sw.run_argv(spec)[3:]  # the real run arguments reached the process
         expected_threads = os.environ.get("MODP_THREADS") or str(max(1, (os.cpu_count() or 1) // 2))
         assert m["fake"]["omp"] == expected_threads
@@ -226,11 +226,17 @@ def test_bad_input(tmp_path: Path, monkeypatch):
         ({"address": "ray://x:1"}, "--address"),
         ({"methods": " , "}, "--methods"),
         ({"protocol": "bogus"}, "--protocol"),
+        ({"profile": "huge"}, "--profile"),
+        ({"overrides": {"train.nosuchkey": "1"}}, "--set train.nosuchkey"),
+        ({"overrides": {"train.steps": "many"}}, "--set train.steps"),
+        ({"overrides": {"train.steps": "0"}}, "train.steps"),
+        ({"overrides": {"model.n_heads": "3"}}, "model"),
     ]
     for kw, field in cases:
         with pytest.raises(BenchError) as err:
             sweep(out, builder(tmp_path / "none.py"), **kw)
-        assert err.value.field == field, kw
+        assert err.value.field == field, (kw, err.value)
+        assert not out.exists(), kw  # validated before the first run folder
     with pytest.raises(BenchError, match="unknown method 'nosuchmethod'") as err:
         sweep(out, builder(tmp_path / "none.py"), methods="hpt,nosuchmethod")
     assert err.value.field == "--methods"

@@ -165,7 +165,7 @@ def run_metaworld(
     seed: int = 0,
     profile: str = "quick",
     steps: int | None = None,
-    episodes: int = 30,
+    episodes: int | None = None,
     out: Path | None = None,
     demos: Path | None = None,
     init: Path | None = None,
