@@ -4,9 +4,10 @@
 A method file (docs/training.md, "Method files")::
 
     method: hpt              # must equal the file name
-    policy: hpt              # hpt | mlp | modp | expert: which code trains / acts (modp_bench/policies.py)
+    policy: hpt              # hpt | mlp | modp | expert or a plugin's policy (modp_bench/policies.py)
+    plugin: my_policy.py     # optional: a Python file beside this YAML that registers its policy (docs/plugins.md)
     interface: shared        # observation / action interface (modp_bench/interface.py): per-agent | shared
-    extends: hpt             # optional: deep-merge this file over another method's file
+    extends: hpt             # optional: deep-merge this file over another method's file (own model_sizes replace)
     train_on_test: false     # oracle: add the held-out cells to the training cells
     model_size: default      # a key of model_sizes
     model_sizes: {default: {...ModelConfig fields...}, small: {...}}
@@ -15,13 +16,16 @@ A method file (docs/training.md, "Method files")::
     eval: {episodes: 30, stop_at_success: false, cells: all}
     profiles: {quick: {...any of the above...}, paper: {...}}
 
-Resolution order: the file (after ``extends``) < ``profiles[profile]`` < ``--steps`` / ``--episodes`` <
+Method files are looked up in the folders of ``$MODP_BASELINES`` (``os.pathsep``-separated), then in
+``baselines/``; ``extends`` follows the same path. Resolution order: the file (after ``extends``) <
+``profiles[profile]`` < ``--steps`` / ``--episodes`` <
 ``--set a.b=value`` (typed by the existing value; unknown keys are errors).
 """
 
 from __future__ import annotations
 
 import copy
+import os
 from pathlib import Path
 from typing import Any
 
@@ -32,14 +36,56 @@ from .grid.config import load_yaml
 from .runtime import REPO_ROOT
 
 BASELINES_DIR = REPO_ROOT / "baselines"
-POLICIES = ("hpt", "mlp", "modp", "expert")
+#: Policies with their own code path in ``run`` besides the registry of :mod:`modp_bench.policies`.
+SPECIAL_POLICIES = ("modp", "expert")
 #: Keys of a method file that are not part of the resolved config.
 _META = ("profiles", "model_sizes", "extends", "description")
 
 
+def method_dirs(baselines: Path | None = None) -> list[Path]:
+    """Where method files are looked up, first match wins: ``baselines`` if given, else the folders of
+    ``$MODP_BASELINES``, then the packaged ``baselines/``."""
+    if baselines is not None:
+        return [Path(baselines), BASELINES_DIR]
+    extra = [Path(p) for p in os.environ.get("MODP_BASELINES", "").split(os.pathsep) if p]
+    return [*extra, BASELINES_DIR]
+
+
 def known_methods(baselines: Path | None = None) -> list[str]:
-    d = Path(baselines or BASELINES_DIR)
-    return sorted(p.stem for p in d.glob("*.yaml"))
+    return sorted({p.stem for d in method_dirs(baselines) for p in d.glob("*.yaml")})
+
+
+def find_method_file(name: str, baselines: Path | None = None) -> Path:
+    for d in method_dirs(baselines):
+        if (d / f"{name}.yaml").exists():
+            return d / f"{name}.yaml"
+    known = known_methods(baselines)
+    where = os.pathsep.join(str(d) for d in method_dirs(baselines))
+    raise BenchError(f"unknown method {name!r} (known: {', '.join(known) or 'none'})", where, "--method")
+
+
+_LOADED_PLUGINS: dict[Path, Any] = {}
+
+
+def load_plugin(method_file: Path, plugin: Any) -> None:
+    """Import the method's ``plugin:`` file (relative to the method file) once per process, so that it
+    registers its policy with :func:`modp_bench.policies.register_policy`."""
+    import importlib.util
+
+    if not isinstance(plugin, str) or not plugin.endswith(".py"):
+        raise BenchError(f"expected the name of a .py file, got {plugin!r}", method_file, "plugin")
+    path = (method_file.parent / plugin).resolve()
+    if path in _LOADED_PLUGINS:
+        return
+    if not path.is_file():
+        raise BenchError(f"plugin file {path} not found", method_file, "plugin")
+    spec = importlib.util.spec_from_file_location(f"modp_bench_plugin_{path.stem}", path)
+    module = importlib.util.module_from_spec(spec)
+    try:
+        spec.loader.exec_module(module)
+    except Exception as exc:  # a user's file: any error is theirs to fix, in one line
+        raise BenchError(f"importing {path} failed: {type(exc).__name__}: {exc}", method_file, "plugin") from None
+    _LOADED_PLUGINS[path] = module
 
 
 def deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
@@ -52,11 +98,7 @@ def deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 
 def load_method(name: str, baselines: Path | None = None, _chain: tuple[str, ...] = ()) -> tuple[dict, Path]:
     """The method file ``baselines/<name>.yaml`` with ``extends`` applied, and its path."""
-    d = Path(baselines or BASELINES_DIR)
-    path = d / f"{name}.yaml"
-    if not path.exists():
-        known = known_methods(d)
-        raise BenchError(f"unknown method {name!r} (known: {', '.join(known) or 'none'})", d, "--method")
+    path = find_method_file(name, baselines)
     raw = load_yaml(path)
     if not isinstance(raw, dict):
         raise BenchError("a method file must be a mapping", path)
@@ -66,11 +108,18 @@ def load_method(name: str, baselines: Path | None = None, _chain: tuple[str, ...
     if parent:
         if parent in _chain or parent == name:
             raise BenchError(f"circular extends ({' -> '.join((*_chain, name, parent))})", path, "extends")
-        base, _ = load_method(str(parent), d, (*_chain, name))
+        base, _ = load_method(str(parent), baselines, (*_chain, name))
         base.pop("description", None)
+        if "model_sizes" in raw:  # a file's own model sizes replace the parent's (its policy may differ)
+            base.pop("model_sizes", None)
         raw = deep_merge(base, {k: v for k, v in raw.items() if k != "extends"})
-    if raw.get("policy") not in POLICIES:
-        raise BenchError(f"expected one of {', '.join(POLICIES)}, got {raw.get('policy')!r}", path, "policy")
+    if raw.get("plugin") is not None:
+        load_plugin(path, raw["plugin"])
+    from .policies import registered_policies
+
+    known = (*registered_policies(), *SPECIAL_POLICIES)
+    if raw.get("policy") not in known:
+        raise BenchError(f"expected one of {', '.join(known)}, got {raw.get('policy')!r}", path, "policy")
     return raw, path
 
 

@@ -53,12 +53,19 @@ def register_policy(name: str, config_cls: type):
     """Decorator: register ``build(cfg, dims, sharing) -> nn.Module`` as policy ``name``."""
 
     def deco(fn):
-        if name in POLICIES:
+        # the same module registering again (a plugin file imported anew) replaces its entry; another clashes
+        if name in POLICIES and POLICIES[name].build.__module__ != fn.__module__:
             raise ValueError(f"policy {name!r} is registered twice")
         POLICIES[name] = PolicySpec(name, config_cls, fn)
         return fn
 
     return deco
+
+
+def registered_policies() -> list[str]:
+    """Names of the registered policies: the built-in ones and any a loaded plugin registered."""
+    _register_builtin()
+    return sorted(POLICIES)
 
 
 def get_policy_spec(name: str, file: Path | str | None = None) -> PolicySpec:

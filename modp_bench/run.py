@@ -507,11 +507,13 @@ def build_policy(
             if cfg["policy"] != "hpt":
                 raise BenchError(f"--init loads an HPT trunk; policy {cfg['policy']!r} has none", None, "--init")
             load_pretrained_trunk(policy, Path(cfg["init"]), console)
-        trunk = policy.trunk
+        trunk = getattr(policy, "trunk", None)
     else:
         policy = _modp_from_base(base, cfg, method_file)
         trunk = policy.base.trunk
     if cfg["freeze_trunk"]:
+        if trunk is None:
+            raise BenchError(f"policy {cfg['policy']!r} has no trunk to freeze", None, "--freeze-trunk")
         for p in trunk.parameters():
             p.requires_grad_(False)
     return policy

@@ -39,7 +39,6 @@ from pathlib import Path
 from typing import Any
 
 from .errors import BenchError
-from .runtime import REPO_ROOT
 
 STATUS_STYLE = {
     "queued": "dim",
@@ -191,8 +190,10 @@ def parse_groups(text: str) -> list[str]:
 
 
 def known_methods() -> list[str]:
-    """Methods registered as ``baselines/<method>.yaml`` (empty when the folder has none)."""
-    return sorted(p.stem for p in (REPO_ROOT / "baselines").glob("*.yaml"))
+    """Method files on the method search path (:func:`modp_bench.methods.method_dirs`)."""
+    from .methods import known_methods as known
+
+    return known()
 
 
 def parse_methods(text: str) -> list[str]:
