@@ -78,6 +78,8 @@ def check_saved_config(run_dir: Path, cfg: dict[str, Any], differs: Callable[[di
     cfg_path = run_dir / CONFIG
     if not cfg_path.exists():
         return
+    if {p.name for p in run_dir.iterdir()} <= {CONFIG, "run.log"}:
+        return  # a config that never trained or evaluated (e.g. a run that failed early) does not block a retry
     try:
         saved = yaml.safe_load(cfg_path.read_text()) or {}
     except yaml.YAMLError:
@@ -343,8 +345,13 @@ def run_cmd(
         check_model("hpt" if cfg["policy"] == "modp" else cfg["policy"], cfg["model"], method_file)
     eval_cells = parse_eval_cells(cfg.get("eval", {}).get("cells", "all"), list(split.test), grid, method_file)
     dev = resolve_device(device)
-    if init is not None and not Path(init).exists():
-        raise BenchError("file not found", init, "--init")
+    if init is not None:
+        if not Path(init).exists():
+            raise BenchError("file not found", init, "--init")
+        from .train import load_checkpoint
+
+        if not trunk_state_from(load_checkpoint(init))[0]:  # read before anything is written
+            raise BenchError("no trunk weights found (expected HPT 'trunk.blocks.*' or a modp-bench checkpoint)", init)
     demos = Path(demos) if demos is not None else DEFAULT_DEMOS
     out = Path(out) if out is not None else DEFAULT_RUNS
 

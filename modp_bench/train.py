@@ -22,6 +22,7 @@ from __future__ import annotations
 import csv
 import math
 import os
+import pickle
 import random
 import signal
 import time
@@ -164,8 +165,16 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
         ckpt = torch.load(path, map_location=map_location, weights_only=True)
     except FileNotFoundError:
         raise BenchError("checkpoint not found", path) from None
-    except Exception as exc:  # noqa: BLE001 - any unpickling failure is a bad file, reported in one line
-        raise BenchError(f"not a loadable weights-only checkpoint ({type(exc).__name__}: {exc})", path) from None
+    except pickle.UnpicklingError as exc:
+        # torch's text suggests weights_only=False, i.e. running the file's code: keep only its diagnosis
+        text = str(exc)
+        tail = text.split("WeightsUnpickler error:", 1)[1] if "WeightsUnpickler error:" in text else ""
+        why = next((ln.strip() for ln in tail.splitlines() if ln.strip()), "")
+        detail = f" ({why})" if why else ""
+        raise BenchError(f"not a plain-tensor checkpoint{detail}; refused", path) from None
+    except Exception as exc:  # noqa: BLE001 - any other failure is a bad file, reported in one line
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        raise BenchError(f"not a loadable checkpoint ({type(exc).__name__}: {first})", path) from None
     if not isinstance(ckpt, dict):
         raise BenchError("checkpoint is not a mapping", path)
     return ckpt

@@ -114,6 +114,8 @@ def test_run_folder_config_check_and_completion(tmp_path: Path) -> None:
     write_config(tmp_path, cfg, Path("baselines/hpt.yaml"))
     assert yaml.safe_load((tmp_path / "config.yaml").read_text()) == cfg
     check_saved_config(tmp_path, {**cfg, "demos": "elsewhere", "device": "cuda"})  # locations do not count
+    check_saved_config(tmp_path, {**cfg, "train": {"steps": 7}})  # a config that never trained: no block
+    (tmp_path / "train_log.csv").write_text("step,loss\n")
     with pytest.raises(BenchError, match="different config") as exc:
         check_saved_config(tmp_path, {**cfg, "train": {"steps": 7, "lr": 1e-3}})
     assert exc.value.field == "train.steps" and exc.value.file == str(tmp_path / "config.yaml")
@@ -219,11 +221,16 @@ def test_mlp_runs_end_to_end_under_each_interface(tiny, interface: str) -> None:
     assert done["seed_set"] == "selection"
 
 
-def test_bad_interface_and_seed_set_exit_2_and_write_nothing(tiny) -> None:
+def test_bad_interface_and_seed_set_exit_2_and_write_nothing(tiny, tmp_path: Path) -> None:
+    garbage = tmp_path / "garbage.pth"
+    garbage.write_bytes(b"not a checkpoint")
     for bad, msg in [
         (["--set", "interface=joint"], "interface: unknown interface 'joint'"),
         (["--set", "eval.seeds=test"], "eval.seeds: expected one of evaluation, selection"),
         (["--set", "train.batch_per_cell=-1"], "train.batch_per_cell"),
+        (["--set", "train.batch_size=0"], "train.batch_size"),
+        (["--set", "model.width=0"], "model: cannot build mlp"),
+        (["--init", str(garbage)], "not a plain-tensor checkpoint"),
     ]:
         r = _invoke([*run_args(tiny, "mlp"), *bad])
         assert r.exit_code == 2, (bad, r.output)
@@ -279,5 +286,10 @@ def test_init_loads_an_official_format_trunk_and_rejects_a_mismatch(tmp_path: Pa
     # pickled code is refused (weights_only=True)
     bad = tmp_path / "evil.pth"
     torch.save({"x": Path("/")}, bad)
-    with pytest.raises(BenchError, match="weights-only"):
+    with pytest.raises(BenchError, match="not a plain-tensor checkpoint") as err:
         load_pretrained_trunk(target, bad, Console(quiet=True))
+    assert "\n" not in str(err.value) and "weights_only=False" not in str(err.value)  # one line, no unsafe hint
+    (tmp_path / "garbage.pth").write_bytes(b"not a checkpoint at all")
+    with pytest.raises(BenchError, match="not a plain-tensor checkpoint") as err:
+        load_pretrained_trunk(target, tmp_path / "garbage.pth", Console(quiet=True))
+    assert "\n" not in str(err.value)
