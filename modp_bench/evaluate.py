@@ -116,19 +116,25 @@ class PolicyActor:
 def run_eval_episode(
     env: Any, actor: Actor, seed: int, max_steps: int, stop_at_success: bool = False
 ) -> dict[str, Any]:
-    """One episode; ``{"seed", "success_once", "success_at_end", "steps"}``."""
+    """One episode; ``{"seed", "success_once", "success_at_end", "steps", "sim_s"}`` (``sim_s``: seconds inside
+    ``env.reset`` / ``env.step``, the simulator's share of the episode)."""
+    t = time.perf_counter()
     obs, info = env.reset(seed=seed)
+    sim_s = time.perf_counter() - t
     actor.reset(env, seed)
     once = success = False
     steps = 0
     while steps < max_steps:
-        obs, _, terminated, truncated, info = env.step(actor.act(env, obs))
+        action = actor.act(env, obs)
+        t = time.perf_counter()
+        obs, _, terminated, truncated, info = env.step(action)
+        sim_s += time.perf_counter() - t
         steps += 1
         success = _flag(info["success"])
         once = once or success
         if (once and stop_at_success) or _flag(truncated) or (_flag(terminated) and not success):
             break
-    return {"seed": seed, "success_once": once, "success_at_end": success, "steps": steps}
+    return {"seed": seed, "success_once": once, "success_at_end": success, "steps": steps, "sim_s": sim_s}
 
 
 class _Slot:
@@ -139,6 +145,7 @@ class _Slot:
         self.seed: int | None = None
         self.obs: Any = None
         self.steps = 0
+        self.sim_s = 0.0
         self.once = self.success = False
 
 
@@ -155,7 +162,9 @@ def run_lockstep(
     def start(slot: _Slot) -> None:
         slot.seed = queue.pop(0) if queue else None
         if slot.seed is not None:
+            t = time.perf_counter()
             slot.obs, _ = slot.env.reset(seed=slot.seed)
+            slot.sim_s = time.perf_counter() - t
             actor.reset(slot.env, slot.seed)
             slot.steps, slot.once, slot.success = 0, False, False
 
@@ -165,7 +174,9 @@ def run_lockstep(
         active = [s for s in slots if s.seed is not None]
         actions = actor.act_batch([s.obs for s in active])
         for slot, action in zip(active, actions, strict=True):
+            t = time.perf_counter()
             slot.obs, _, terminated, truncated, info = slot.env.step(action)
+            slot.sim_s += time.perf_counter() - t
             slot.steps += 1
             slot.success = _flag(info["success"])
             slot.once = slot.once or slot.success
@@ -176,6 +187,7 @@ def run_lockstep(
                     "success_once": slot.once,
                     "success_at_end": slot.success,
                     "steps": slot.steps,
+                    "sim_s": slot.sim_s,
                 }
                 start(slot)
     return [results[s] for s in seeds]
@@ -268,6 +280,8 @@ def evaluate(
             summary = cell_summary(eps)
             summary["wall_s"] = round(time.perf_counter() - t0, 3)
             summary["env_steps"] = int(sum(e["steps"] for e in eps))
+            # seconds inside env.reset / env.step: the raw simulator rate of the same cells in the same run
+            summary["sim_s"] = round(float(sum(e.get("sim_s", 0.0) for e in eps)), 3)
             results[key] = summary
             eval_s += summary["wall_s"]
             if partial_path is not None:

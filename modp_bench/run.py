@@ -436,7 +436,7 @@ def run_cmd(
             f"{d['agent_purity']['nmi']:.2f}, env NMI {d['env_purity']['nmi']:.2f}; heatmap {png}"
         )
     console.print(results_table(f"{method} - {protocol}/{group} - seed {seed}", metrics["cells"]))
-    console.print(done_line(train_info, eval_s, run_dir / METRICS))
+    console.print(done_line(train_info, eval_s, run_dir / METRICS, metrics["timing"]))
     return metrics
 
 
@@ -667,7 +667,7 @@ def metrics_tail(
     losses, ``timing`` (``timing_extra`` after the evaluation speed), provenance and ``"complete": true``."""
     once, end = avg
     return {
-        "cells": {k: {kk: vv for kk, vv in v.items() if kk != "wall_s"} for k, v in cells.items()},
+        "cells": {k: {kk: vv for kk, vv in v.items() if kk not in ("wall_s", "sim_s")} for k, v in cells.items()},
         "avg_success_once": once,
         "avg_success_at_end": end,
         "final_losses": {k: v for k, v in train_info["final"].items() if k != "lr"},
@@ -676,6 +676,7 @@ def metrics_tail(
             "eval_s": round(float(eval_s), 2),
             "samples_per_s": round(float(train_info["samples_per_s"]), 1),
             "eval_env_steps_per_s": round(env_steps / eval_s, 1) if eval_s > 0 else 0.0,
+            **sim_rate(cells, env_steps, eval_s),
             **timing_extra,
             "resumed_from_step": train_info["resumed_from"],
             "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
@@ -685,9 +686,30 @@ def metrics_tail(
     }
 
 
-def done_line(train_info: dict[str, Any], eval_s: float, metrics_path: Path) -> str:
-    """The last line a run prints."""
+def sim_rate(cells: dict[str, dict[str, Any]], env_steps: float, eval_s: float) -> dict[str, float]:
+    """The simulator's own step rate in this evaluation (steps / seconds inside ``env.reset`` and ``env.step``)
+    and the evaluation's rate as a fraction of it (the rest: env construction, the policy, the interface);
+    empty where the cells carry no ``sim_s``."""
+    sim_s = sum(float(c.get("sim_s", 0.0)) for c in cells.values())
+    if sim_s <= 0 or eval_s <= 0:
+        return {}
+    return {
+        "eval_sim_steps_per_s": round(env_steps / sim_s, 1),
+        "eval_rate_vs_sim": round(sim_s / eval_s, 3),
+    }
+
+
+def done_line(
+    train_info: dict[str, Any], eval_s: float, metrics_path: Path, timing: dict[str, Any] | None = None
+) -> str:
+    """The last line a run prints (with ``timing``, the evaluation rate beside the simulator's own)."""
+    rate = ""
+    if timing and timing.get("eval_sim_steps_per_s"):
+        rate = (
+            f" ({timing['eval_env_steps_per_s']:.0f} env steps/s, {100 * timing['eval_rate_vs_sim']:.0f}% of the "
+            f"simulator's {timing['eval_sim_steps_per_s']:.0f} in the same run)"
+        )
     return (
-        f"train {train_info['train_s']:.0f} s ({train_info['samples_per_s']:.0f} samples/s), eval {eval_s:.0f} s; "
-        f"wrote {metrics_path}"
+        f"train {train_info['train_s']:.0f} s ({train_info['samples_per_s']:.0f} samples/s), eval {eval_s:.0f} s"
+        f"{rate}; wrote {metrics_path}"
     )

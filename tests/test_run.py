@@ -215,6 +215,9 @@ def test_mlp_runs_end_to_end_under_each_interface(tiny, interface: str) -> None:
     m = json.loads((run / "metrics.json").read_text())
     assert m["method"] == "mlp" and m["interface"] == interface and m["eval_seeds"] == "selection"
     assert m["cells"]["a5:e5"]["episodes"] == 2
+    t = m["timing"]  # the evaluation's rate beside the simulator's own in the same run
+    assert 0 < t["eval_rate_vs_sim"] <= 1 and t["eval_sim_steps_per_s"] >= t["eval_env_steps_per_s"] > 0
+    assert "% of the simulator's" in r.stdout
     cfg = yaml.safe_load((run / "config.yaml").read_text())
     assert cfg["policy"] == "mlp" and cfg["interface"] == interface and cfg["train"]["batch_per_cell"] == 4
     done = json.loads((run / "eval_cells.json").read_text())
