@@ -142,8 +142,9 @@ def training_cells(cfg: dict[str, Any], split: Any) -> list[Cell]:
 
 
 def check_demos(demos: Path, cells: list[Cell], grid: Grid, grid_path: Path | None = None) -> None:
-    """All cells without demonstrations at once, with the collect command to run (before anything is written)."""
-    from .data.store import cell_paths
+    """All cells without demonstrations at once, with the collect command to run, then every cell's metadata
+    (truncated, foreign or not UTF-8: one line naming the file) -- before anything is written."""
+    from .data.store import cell_paths, read_cell_meta
 
     missing = [c for c in cells if not cell_paths(demos, *c).h5.exists()]
     if missing:
@@ -152,6 +153,8 @@ def check_demos(demos: Path, cells: list[Cell], grid: Grid, grid_path: Path | No
         raise BenchError(
             f"no demonstrations for {len(missing)} cell(s) ({keys}); collect them first: {cmd}", demos, "--demos"
         )
+    for a, e in cells:
+        read_cell_meta(demos, a, e, grid)
 
 
 def load_demos(

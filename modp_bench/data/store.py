@@ -122,9 +122,11 @@ def collect_command(agent: str, env: str, demos_dir: str | Path) -> str:
 
 def _load_json(path: Path) -> Any:
     try:
-        return json.loads(path.read_text())
+        return json.loads(path.read_text(encoding="utf-8"))
     except OSError as exc:
         raise BenchError(f"cannot read ({exc.strerror})", path) from None
+    except UnicodeDecodeError as exc:
+        raise BenchError(f"not UTF-8 text (byte {exc.start}: {exc.reason}); a foreign or damaged file?", path) from None
     except json.JSONDecodeError as exc:
         raise BenchError(f"malformed JSON (line {exc.lineno}: {exc.msg}); truncated?", path) from None
 

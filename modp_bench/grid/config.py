@@ -122,15 +122,30 @@ def load_yaml(path: str | Path) -> Any:
     """``yaml.safe_load`` with a one-line error naming the file on any parse failure."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise BenchError(f"cannot read ({exc.strerror})", path) from None
+    except UnicodeDecodeError as exc:
+        raise BenchError(f"not UTF-8 text (byte {exc.start}: {exc.reason})", path) from None
     try:
         return yaml.safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}" if mark is not None else None
         raise BenchError(f"malformed YAML ({getattr(exc, 'problem', None) or exc})", path, where) from None
+
+
+#: ManiSkill's simulation backend names (``mani_skill.envs.utils.system.backend``).
+SIM_BACKENDS = ("physx_cpu", "cpu", "physx_cuda", "cuda", "gpu")
+_GRID_KEYS = ("name", "control_mode", "sim_backend", "agents", "envs")
+_AGENT_KEYS = ("robot_uid", "family", "domain", "description", "base_uid", "joint_limits")
+_ENV_KEYS = ("env_id", "domain", "max_episode_steps", "description", "kwargs")
+
+
+def _known_keys(raw: dict, known: tuple[str, ...], file: str, prefix: str) -> None:
+    unknown = sorted(str(k) for k in raw if k not in known)
+    if unknown:
+        raise BenchError(f"unknown key (known: {', '.join(known)})", file, f"{prefix}{unknown[0]}")
 
 
 def load_grid(path: str | Path | None = None) -> Grid:
@@ -140,11 +155,17 @@ def load_grid(path: str | Path | None = None) -> Grid:
     raw = load_yaml(path)
     if not isinstance(raw, dict):
         raise BenchError("top level must be a mapping", file)
+    _known_keys(raw, _GRID_KEYS, file, "")
+    backend = str(raw.get("sim_backend", "physx_cpu"))
+    if backend not in SIM_BACKENDS:
+        raise BenchError(f"unknown sim backend {backend!r} (known: {', '.join(SIM_BACKENDS)})", file, "sim_backend")
     agents_raw = _req(raw, "agents", dict, file, "grid")
     envs_raw = _req(raw, "envs", dict, file, "grid")
     agents: dict[str, AgentSpec] = {}
     for aid, a in agents_raw.items():
         w = f"agents.{aid}"
+        if isinstance(a, dict):
+            _known_keys(a, _AGENT_KEYS, file, f"{w}.")
         limits = a.get("joint_limits") or {} if isinstance(a, dict) else {}
         if not isinstance(limits, dict):
             raise BenchError("expected a mapping joint -> [low, high]", file, f"{w}.joint_limits")
@@ -166,6 +187,8 @@ def load_grid(path: str | Path | None = None) -> Grid:
     envs: dict[str, EnvSpec] = {}
     for eid, e in envs_raw.items():
         w = f"envs.{eid}"
+        if isinstance(e, dict):
+            _known_keys(e, _ENV_KEYS, file, f"{w}.")
         steps = _req(e, "max_episode_steps", int, file, w)
         if steps <= 0:
             raise BenchError("must be positive", file, f"{w}.max_episode_steps")
@@ -185,7 +208,7 @@ def load_grid(path: str | Path | None = None) -> Grid:
     return Grid(
         name=str(raw.get("name", path.stem)),
         control_mode=_req(raw, "control_mode", str, file, "grid"),
-        sim_backend=str(raw.get("sim_backend", "physx_cpu")),
+        sim_backend=backend,
         agents=agents,
         envs=envs,
         source=file,

@@ -55,6 +55,10 @@ def make_cell_env(grid: Grid, agent: str, env: str, **kw: Any) -> gym.Env:
     args.update(kw)
     try:
         return gym.make(e.env_id, **args)
+    except AssertionError as exc:  # ManiSkill asserts the control mode against the robot's controllers
+        text = str(exc).strip().splitlines()[0] if str(exc).strip() else "assertion failed"
+        field = "control_mode" if "supported modes" in text else f"envs.{env}"
+        raise BenchError(f"cannot build {e.env_id} with {a.robot_uid} ({text})", grid.source, field) from None
     except (TypeError, ValueError) as exc:  # an unknown or bad kwarg in the grid YAML
         raise BenchError(f"cannot build {e.env_id} ({exc})", grid.source, f"envs.{env}.kwargs") from None
 

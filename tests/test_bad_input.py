@@ -1,0 +1,123 @@
+"""Bad input never costs a retry: exit status 2, one line naming the file and the field, no traceback, and the
+output folder exactly as before (nothing written)."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from modp_bench.cli import app
+from modp_bench.grid.config import DEFAULT_GRID
+from modp_bench.runtime import REPO_ROOT
+
+
+def snapshot(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def grid_file(tmp_path: Path, edit) -> Path:
+    raw = yaml.safe_load(DEFAULT_GRID.read_text())
+    edit(raw)
+    path = tmp_path / "grid.yaml"
+    path.write_text(yaml.safe_dump(raw, sort_keys=False))
+    return path
+
+
+def _set(key, value):
+    def edit(raw):
+        raw[key] = value
+
+    return edit
+
+
+def _agent_key(raw):
+    raw["agents"]["a5"]["colour"] = "red"
+
+
+def _env_key(raw):
+    raw["envs"]["e4"]["max_steps"] = 10
+
+
+def _cases(tmp_path: Path) -> dict[str, tuple[list[str], str]]:
+    """name -> (argv, text the one-line message must hold)."""
+    garbage = tmp_path / "garbage.pth"
+    garbage.write_bytes(b"\x80\x03not a checkpoint")
+    split = tmp_path / "split.yaml"
+    split.write_bytes(b"protocol: canonical\ngroup: \xff\xfe\n")
+    demos = tmp_path / "demos"
+    demos.mkdir()
+    for stem in (f"a{i}_e{j}" for i in range(1, 6) for j in range(1, 6)):
+        (demos / f"{stem}.h5").write_bytes(b"")
+        (demos / f"{stem}.json").write_bytes(b'{"episodes": "\xff"}')
+    runs = ["--out", str(tmp_path / "out")]
+    return {
+        # 1. checks that used to come after the run folder was written
+        "model n_heads": (["run", "--method", "hpt", "--set", "model.n_heads=3", *runs], "not divisible"),
+        "model d_model": (["run", "--method", "hpt", "--set", "model.d_model=0", *runs], "model: cannot build hpt"),
+        "batch size": (["run", "--method", "hpt", "--set", "train.batch_size=0", *runs], "train.batch_size"),
+        "modp base size": (["run", "--method", "modp", "--set", "model.n_heads=3", *runs], "not divisible"),
+        "init garbage": (["run", "--method", "hpt", "--init", str(garbage), *runs], "not a plain-tensor"),
+        # 2. tracebacks that are one line now
+        "grid sim_backend": (
+            ["grid", "--grid", str(grid_file(tmp_path / "g1", _set("sim_backend", "warp")))],
+            "sim_backend: unknown sim backend 'warp'",
+        ),
+        "grid top key": (["grid", "--grid", str(grid_file(tmp_path / "g2", _set("colour", "red")))], "colour"),
+        "grid agent key": (["grid", "--grid", str(grid_file(tmp_path / "g3", _agent_key))], "agents.a5.colour"),
+        "grid env key": (["grid", "--grid", str(grid_file(tmp_path / "g4", _env_key))], "envs.e4.max_steps"),
+        "split not utf-8": (["check-splits", str(split)], "not UTF-8"),
+        "demos json not utf-8": (
+            ["run", "--method", "mlp", "--demos", str(demos), "--splits", str(tmp_path / "splits"), *runs],
+            "not UTF-8",
+        ),
+        # 4. sweep: validated once, before the first run
+        "sweep profile": (["sweep", "--methods", "hpt", "--profile", "huge", *runs], "--profile"),
+        "sweep set": (["sweep", "--methods", "hpt,modp", "--set", "train.nosuch=1", *runs], "train.nosuch"),
+    }
+
+
+CASE_NAMES = [
+    "model n_heads",
+    "model d_model",
+    "batch size",
+    "modp base size",
+    "init garbage",
+    "grid sim_backend",
+    "grid top key",
+    "grid agent key",
+    "grid env key",
+    "split not utf-8",
+    "demos json not utf-8",
+    "sweep profile",
+    "sweep set",
+]
+
+
+@pytest.mark.parametrize("name", CASE_NAMES)
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path: Path, name: str) -> None:
+    for d in ("g1", "g2", "g3", "g4"):
+        (tmp_path / d).mkdir()
+    tiny_splits = tmp_path / "splits" / "canonical"
+    tiny_splits.mkdir(parents=True)
+    shutil.copy(REPO_ROOT / "splits" / "canonical" / "cross-domain.yaml", tiny_splits / "cross-domain.yaml")
+    argv, text = _cases(tmp_path)[name]
+    before = snapshot(tmp_path)
+    r = CliRunner().invoke(app, argv)
+    out = " ".join(r.output.split())
+    assert r.exit_code == 2, (name, r.output)
+    assert text in out and out.startswith("error:"), (name, r.output)
+    assert "Traceback" not in r.output and r.exception is None or isinstance(r.exception, SystemExit)
+    assert snapshot(tmp_path) == before, name  # nothing written, nothing changed
+
+
+@pytest.mark.sim
+def test_a_control_mode_the_robot_lacks_is_one_line(tmp_path: Path) -> None:
+    path = grid_file(tmp_path, _set("control_mode", "pd_joint_nope"))
+    r = CliRunner().invoke(app, ["grid", "--grid", str(path), "--check"])
+    out = " ".join(r.output.split())
+    assert r.exit_code == 2 and "control_mode: cannot build" in out and "pd_joint_nope" in out, r.output
+    assert "Traceback" not in r.output
