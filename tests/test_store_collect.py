@@ -114,6 +114,9 @@ def test_interrupted_collect_resumes_to_the_same_files(collected, tmp_path):
     with pytest.raises(BenchError) as err:
         load_cell_episodes(out, *CELL)
     assert "modp-bench collect --cells a5:e4" in str(err.value)
+    # a recorded chunk damaged afterwards (truncated on disk) is dropped and collected again, same seeds
+    good = (partial / "chunk_0000.h5").read_bytes()
+    (partial / "chunk_0000.h5").write_bytes(good[: len(good) // 2])
     # a kill in the middle of the next chunk leaves its temporary files behind
     (partial / "chunk_0001.tmp.h5").write_bytes(b"\x89HDF\r\n garbage")
     (partial / "chunk_0001.tmp.json").write_text("{")

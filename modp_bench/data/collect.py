@@ -651,6 +651,11 @@ def collect_cell(
         progress = _load_json(progress_path)
     for stale in paths.partial.glob("*.tmp.*"):
         stale.unlink()
+    recovered = drop_damaged_chunks(paths.partial, progress)
+    if recovered:
+        _write_json_atomic(progress_path, progress)
+        if report:
+            report(key, {"note": f"dropped {recovered} damaged chunk(s) of {paths.partial.name}; re-collecting"})
     for stale in paths.partial.glob("chunk_*.h5"):  # renamed but not yet recorded in progress.json
         if int(stale.stem.split("_")[1]) >= len(progress["chunks"]):
             stale.unlink()
@@ -700,6 +705,38 @@ def collect_cell(
     if report:
         report(key, {"total": n, "kept": kept, "discarded": disc, "done": True})
     return result
+
+
+def _chunk_ok(partial: Path, chunk: dict) -> bool:
+    """Chunk files that hold what ``progress.json`` recorded: a readable HDF5 with one trajectory per kept
+    episode and a JSON listing them."""
+    import h5py
+
+    stem = f"chunk_{chunk['index']:04d}"
+    try:
+        with h5py.File(partial / f"{stem}.h5", "r") as f:
+            n_h5 = sum(1 for k in f.keys() if k.startswith("traj_"))
+        meta = json.loads((partial / f"{stem}.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError, UnicodeDecodeError):
+        return False
+    return n_h5 == len(chunk["kept"]) and len(meta.get("episodes", [])) == len(chunk["kept"])
+
+
+def drop_damaged_chunks(partial: Path, progress: dict) -> int:
+    """Truncate ``progress`` at its first damaged chunk (a kill or a full disk mid-write) and delete that chunk's
+    and every later chunk's files, so the rerun collects the same seeds again and the result equals an
+    uninterrupted collection; returns how many chunks were dropped."""
+    chunks = progress["chunks"]
+    bad = next((i for i, c in enumerate(chunks) if c["kept"] and not _chunk_ok(partial, c)), None)
+    if bad is None:
+        return 0
+    for c in chunks[bad:]:
+        for suffix in (".h5", ".json"):
+            (partial / f"chunk_{c['index']:04d}{suffix}").unlink(missing_ok=True)
+    dropped = len(chunks) - bad
+    del chunks[bad:]
+    progress.pop("merging", None)
+    return dropped
 
 
 def _commit(grid: Grid, agent: str, env: str, paths: CellPaths, progress: dict) -> CellResult:
@@ -832,6 +869,9 @@ def collect_cmd(
         done: dict[str, int] = {}
 
         def report(cell: str, info: dict) -> None:
+            if "note" in info:
+                console.print(f"{cell}: {info['note']}")
+                return
             if cell not in tasks:
                 tasks[cell] = bar.add_task(f"  {cell}", total=info["total"], note="")
             bar.update(tasks[cell], completed=info["kept"], note=f"discarded {info['discarded']}")
