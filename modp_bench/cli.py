@@ -49,6 +49,7 @@ def command(*args: Any, **kwargs: Any) -> Callable[[Callable[..., Any]], Callabl
 
 
 GRID_OPT = typer.Option(None, "--grid", help="Grid YAML (default: the packaged 5x5 grid).")
+FLAG = ""  # metavar of on/off flags: typer would show "<bool>", as if the flag took a value
 
 
 @command()
@@ -62,8 +63,10 @@ def doctor(grid: Path | None = GRID_OPT) -> None:
 @command("grid")
 def grid_cmd(
     grid: Path | None = GRID_OPT,
-    check: bool = typer.Option(False, "--check", help="Build, reset and step every cell; report pass/fail."),
-    json_out: bool = typer.Option(False, "--json", help="Print JSON instead of tables."),
+    check: bool = typer.Option(
+        False, "--check", help="Build, reset and step every cell; report pass/fail.", metavar=FLAG
+    ),
+    json_out: bool = typer.Option(False, "--json", help="Print JSON instead of tables.", metavar=FLAG),
     cells: str = typer.Option("all", "--cells", help="Cells to check: all, or a1:e4,a2:* ..."),
     steps: int = typer.Option(5, "--steps", help="Steps per cell for --check."),
 ) -> None:
@@ -78,7 +81,7 @@ def make_splits(
     protocol: str = typer.Option("canonical", "--protocol", help="paper (Table 2's lists) | canonical"),
     seed: int = typer.Option(0, "--seed", help="Seed of the canonical protocol's draw."),
     out: Path = typer.Option(Path("splits"), "--out", help="Folder for <protocol>/<group>.yaml."),
-    force: bool = typer.Option(False, "--force", help="Overwrite split files that differ."),
+    force: bool = typer.Option(False, "--force", help="Overwrite split files that differ.", metavar=FLAG),
     grid: Path | None = GRID_OPT,
 ) -> None:
     """Write one split YAML per evaluation group (Table 2 / Definition 1)."""
@@ -163,7 +166,9 @@ def run(
     demos: Path = typer.Option(None, "--demos", help="Demonstrations folder [default: data/demos]."),
     splits_dir: Path = typer.Option(Path("splits"), "--splits", help="Folder of <protocol>/<group>.yaml."),
     init: Path = typer.Option(None, "--init", help="Load a pretrained HPT trunk from a local checkpoint."),
-    freeze_trunk: bool = typer.Option(False, "--freeze-trunk", help="Keep the (pretrained) trunk's weights fixed."),
+    freeze_trunk: bool = typer.Option(
+        False, "--freeze-trunk", help="Keep the (pretrained) trunk's weights fixed.", metavar=FLAG
+    ),
     sets: list[str] = typer.Option(
         [], "--set", help="Config override, e.g. modp.num_prototypes=4 or interface=per-agent"
     ),
@@ -265,3 +270,16 @@ def bench(
 
 def main() -> None:  # pragma: no cover - console entry for `python -m modp_bench`
     app(sys.argv[1:])
+
+
+@command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True, "help_option_names": []})
+def replay(ctx: typer.Context) -> None:
+    """ManiSkill's replay_trajectory with the grid's robots and envs registered; every option is passed to it
+    (e.g. --traj-path data/demos/a5_e4.h5 --use-env-states; --help lists them)."""
+    import multiprocessing as mp
+
+    from .replay import main
+
+    if mp.get_start_method(allow_none=True) is None:
+        mp.set_start_method("spawn")  # as ManiSkill's own entry point
+    main(list(ctx.args))

@@ -26,3 +26,17 @@ def test_readme_quickstart_scripts_exist():
     cmd = _readme_commands()["Quick start"]
     for script in re.findall(r"scripts/[\w.-]+", cmd):
         assert (ROOT / script).is_file(), script
+
+
+def test_readme_lists_every_command_and_every_option_has_help():
+    import typer.main
+
+    from modp_bench.cli import app
+
+    group = typer.main.get_command(app)
+    text = (ROOT / "README.md").read_text()
+    for name, cmd in group.commands.items():
+        assert f"modp-bench {name}" in text, f"README.md does not list `modp-bench {name}`"
+        for p in cmd.params:
+            if p.param_type_name == "option" and p.name != "help":
+                assert (p.help or "").strip(), f"`modp-bench {name} {p.opts[0]}` has no help text"

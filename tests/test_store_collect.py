@@ -98,6 +98,17 @@ def test_maniskill_replay_tool_replays_the_file(collected, tmp_path, capsys):
     main(["--traj-path", str(d / "a5_e4.h5"), "--use-env-states", "--save-traj"])
     assert f"{N}/{N}=100.00% demos saved" in capsys.readouterr().out
     assert (d / "a5_e4.state_dict.pd_ee_delta_pose.physx_cpu.h5").exists()  # ManiSkill's name, ours untouched
+    # the same tool as a command: every option is passed through
+    import subprocess
+    import sys
+
+    r = subprocess.run(
+        [sys.executable, "-m", "modp_bench", "replay", "--traj-path", str(d / "a5_e4.h5"), "--count", "1"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert r.returncode == 0 and "1/1=100.00% demos saved" in r.stdout + r.stderr, r.stderr[-2000:]
 
 
 @pytest.mark.sim
