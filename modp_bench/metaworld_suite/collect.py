@@ -28,7 +28,6 @@ import numpy as np
 
 from ..data.store import Episode
 from ..errors import BenchError
-from ..runtime import REPO_ROOT
 from ..seeds import MW_DEMO_SEED_START, MW_EVAL_SEED_START
 from .env import (
     ACTION_DIM,
@@ -48,7 +47,7 @@ from .tasks import check_installed, parse_tasks
 FORMAT = "modp-bench/metaworld-demos"
 VERSION = 1
 DEFAULT_EPISODES = 40
-DEFAULT_OUT = REPO_ROOT / "data" / "metaworld"
+DEFAULT_OUT = Path("data/metaworld")  # under the current folder, as every data path (docs/architecture.md)
 # Give up on a task after this many failed seeds in a row (the experts succeed ~98% of the time).
 MAX_CONSECUTIVE_FAILURES = 50
 

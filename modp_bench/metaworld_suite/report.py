@@ -19,11 +19,10 @@ import math
 from pathlib import Path
 
 from ..errors import BenchError
-from ..runtime import REPO_ROOT
 from .tasks import MT21, PAPER_AVERAGE, PAPER_COLUMNS, V3_TO_PAPER, paper_value
 
-DEFAULT_RUNS = REPO_ROOT / "results" / "metaworld" / "runs"
-DEFAULT_OUT = REPO_ROOT / "results" / "metaworld"
+DEFAULT_RUNS = Path("results/metaworld/runs")  # under the current folder (docs/architecture.md)
+DEFAULT_OUT = Path("results/metaworld")
 MODES = ("finetune", "scratch")
 METHOD_LABEL = {"hpt": "HPT", "modp": "MoDP"}
 # Fig. 3's colours: MoDP red, HPT green.
@@ -179,7 +178,7 @@ def _run_summary(r: dict, runs: list[dict]) -> dict:
 def _rel(path: str | Path) -> str:
     p = Path(path).resolve()
     try:
-        return str(p.relative_to(REPO_ROOT))
+        return str(p.relative_to(Path.cwd().resolve()))
     except ValueError:
         return str(p)
 

@@ -42,13 +42,12 @@ from ..run import (
     write_config,
     write_metrics,
 )
-from ..runtime import REPO_ROOT
 from .collect import DEFAULT_OUT as DEFAULT_DEMOS
 from .collect import load_task_episodes
 from .env import AGENT_ID, MAX_STEPS, evaluate_task
 from .tasks import check_installed, parse_tasks
 
-DEFAULT_RUNS = REPO_ROOT / "results" / "metaworld" / "runs"
+DEFAULT_RUNS = Path("results/metaworld/runs")  # under the current folder (docs/architecture.md)
 EVAL_PARTIAL = "eval_tasks.json"
 VAL_ACTION_LOG = "val_action_loss.csv"
 VAL_FRACTION = 0.10
