@@ -1,0 +1,302 @@
+"""Aggregation: runs pooled per (protocol, group, method) into blocks with intervals (docs/report.md)."""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import BenchError
+from ..seeds import DEFAULT_RUN_SEEDS
+from ..stats import (
+    Estimate,
+    pooled_rate,
+    seed_bootstrap_mean,
+)
+from .paper import ABLATIONS, GROUP_ORDER, PRIMARY_METHODS, REFERENCE_METHODS, TABLE3_ROWS
+from .runs import DEFAULT_RUNS, RunRecord, discover_runs, read_sweeps
+
+
+@dataclass
+class MethodResult:
+    """A method pooled over the seeds of one block."""
+
+    method: str
+    seeds: list[int]
+    cells: dict[str, dict[str, Any]]  # cell -> counts and Estimates
+    avg_once: Estimate
+    avg_at_end: Estimate
+    once: np.ndarray  # [seeds, cells] successes_once
+    at_end: np.ndarray  # [seeds, cells] successes_at_end
+    episodes: np.ndarray  # [seeds, cells]
+
+
+@dataclass
+class Block:
+    """Runs of one group that may be pooled: same protocol, grid hash, split hash, code version and profile."""
+
+    protocol: str
+    group: str
+    grid_hash: str
+    split_hash: str
+    code_version: str
+    profile: str
+    cells: list[str]
+    runs: list[RunRecord]
+    main: bool
+    cells_source: str = "runs"
+    results: dict[str, MethodResult] = field(default_factory=dict)
+    missing: list[dict[str, Any]] = field(default_factory=list)
+    differs: list[str] = field(default_factory=list)
+
+    def label(self) -> str:
+        return (
+            f"grid {self.grid_hash or '?'}, split {self.split_hash or '?'}, code {self.code_version or '?'}, "
+            f"profile {self.profile or '?'}"
+        )
+
+
+def method_order(methods: Iterable[str]) -> list[str]:
+    """hpt, modp, other methods (alphabetical), ablations (Table 3 order), expert, oracle."""
+    methods = set(methods)
+    first = [m for m in PRIMARY_METHODS if m in methods]
+    abl = [m for m in ABLATIONS if m in methods]
+    ref = [m for m in REFERENCE_METHODS if m in methods]
+    rest = sorted(methods - set(first) - set(abl) - set(ref))
+    return first + rest + abl + ref
+
+
+def group_order(groups: Iterable[str]) -> list[str]:
+    groups = set(groups)
+    return [g for g in GROUP_ORDER if g in groups] + sorted(groups - set(GROUP_ORDER))
+
+
+def protocol_order(protocols: Iterable[str]) -> list[str]:
+    protocols = set(protocols)
+    known = [p for p in ("canonical", "paper") if p in protocols]
+    return known + sorted(protocols - set(known))
+
+
+def pool_method(method: str, runs: Sequence[RunRecord], cells: Sequence[str]) -> MethodResult:
+    """Pool one method's runs (one per seed) over seeds: Wilson per cell, seed bootstrap for the Avg."""
+    runs = sorted(runs, key=lambda r: r.seed)
+    once = np.array([[r.cells[c]["successes_once"] for c in cells] for r in runs], dtype=np.int64)
+    at_end = np.array([[r.cells[c]["successes_at_end"] for c in cells] for r in runs], dtype=np.int64)
+    eps = np.array([[r.cells[c]["episodes"] for c in cells] for r in runs], dtype=np.int64)
+    per_cell: dict[str, dict[str, Any]] = {}
+    for j, c in enumerate(cells):
+        n, k1, k2 = int(eps[:, j].sum()), int(once[:, j].sum()), int(at_end[:, j].sum())
+        per_cell[c] = {
+            "episodes": n,
+            "successes_once": k1,
+            "successes_at_end": k2,
+            "success_once": pooled_rate(k1, n),
+            "success_at_end": pooled_rate(k2, n),
+        }
+    return MethodResult(
+        method=method,
+        seeds=[r.seed for r in runs],
+        cells=per_cell,
+        avg_once=seed_bootstrap_mean(once, eps),
+        avg_at_end=seed_bootstrap_mean(at_end, eps),
+        once=once,
+        at_end=at_end,
+        episodes=eps,
+    )
+
+
+def _split_file_cells(protocol: str, group: str, splits_dir: Path) -> list[str]:
+    """Held-out cells from the committed split file, for a group without any run (columns of empty rows)."""
+    import yaml
+
+    path = splits_dir / protocol / f"{group}.yaml"
+    try:
+        raw = yaml.safe_load(path.read_text())
+        return [f"{a}:{e}" for a, e in raw["test"]]
+    except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError):
+        return []
+
+
+def _latest(runs: Iterable[RunRecord]) -> str:
+    return max((r.date for r in runs), default="")
+
+
+def _pick(counter_runs: Mapping[Any, list[RunRecord]]) -> Any:
+    """The key with the most runs; ties go to the key whose newest run is newest."""
+    return max(counter_runs, key=lambda k: (len(counter_runs[k]), _latest(counter_runs[k]), str(k)))
+
+
+def _run_command(method: str, group: str, protocol: str, seed: int, block: Block | None, runs_root: Path) -> str:
+    cmd = f"modp-bench run --method {method} --group {group} --protocol {protocol} --seed {seed}"
+    if block is not None and block.profile and block.profile != "quick":
+        cmd += f" --profile {block.profile}"
+    if block is not None and block.runs:
+        eps = Counter(n["episodes"] for r in block.runs for n in r.cells.values()).most_common(1)[0][0]
+        if eps != 30:
+            cmd += f" --episodes {eps}"
+    if runs_root != DEFAULT_RUNS:
+        cmd += f" --out {runs_root}"
+    return cmd
+
+
+def _block_cells(runs: Sequence[RunRecord]) -> list[str]:
+    """The held-out cells of a block, in the order of the first run; every run must have the same set."""
+    ref = sorted(runs, key=lambda r: (r.method, r.seed))[0]
+    cells = list(ref.cells)
+    for r in runs:
+        if set(r.cells) != set(cells):
+            raise BenchError(
+                f"held-out cells {sorted(r.cells)} differ from {sorted(cells)} of {ref.metrics_path} "
+                f"although both record split {r.split_hash}",
+                r.metrics_path,
+                "cells",
+            )
+    return cells
+
+
+@dataclass
+class Leaderboard:
+    """Everything the report writes, computed before anything is written."""
+
+    runs_root: Path
+    protocols: dict[str, dict[str, Any]]  # protocol -> {"cohort": ..., "blocks": [Block], "ablation": ...}
+    apart: list[Block]
+    incomplete: list[dict[str, Any]]
+    sweeps: dict[str, list[dict]]
+
+
+def _expected(protocol_runs: Sequence[RunRecord], groups: Sequence[str]) -> dict[tuple[str, str], set[int]]:
+    """(group, method) -> the seeds that should exist (see docs/report.md, "Missing runs")."""
+    seeds_of: dict[str, set[int]] = {}
+    for r in protocol_runs:
+        seeds_of.setdefault(r.method, set()).add(r.seed)
+    primary = set(DEFAULT_RUN_SEEDS).union(*(seeds_of.get(m, set()) for m in PRIMARY_METHODS))
+    ablation_groups = {r.group for r in protocol_runs if r.method in ABLATIONS}
+    out: dict[tuple[str, str], set[int]] = {}
+    for g in groups:
+        for m in PRIMARY_METHODS:
+            out[(g, m)] = set(primary)
+        for m, seeds in seeds_of.items():
+            if m in PRIMARY_METHODS:
+                continue
+            if m in ABLATIONS and g not in ablation_groups:
+                continue
+            out[(g, m)] = set(seeds)
+    return out
+
+
+def build_leaderboard(runs_root: Path, splits_dir: Path = Path("splits")) -> Leaderboard:
+    """Read every run under ``runs_root`` and aggregate it into blocks (docs/report.md)."""
+    if not runs_root.is_dir():
+        raise BenchError("no such folder (run `modp-bench sweep` or `modp-bench run` first)", runs_root, "--runs")
+    records = discover_runs(runs_root)
+    if not records:
+        raise BenchError(
+            "no run folders <protocol>/<group>/<method>/seed<k> found (run `modp-bench sweep` first)",
+            runs_root,
+            "--runs",
+        )
+    protocols: dict[str, dict[str, Any]] = {}
+    apart: list[Block] = []
+    incomplete: list[dict[str, Any]] = []
+    for protocol in protocol_order({r.protocol for r in records}):
+        prun = [r for r in records if r.protocol == protocol]
+        done = [r for r in prun if r.complete]
+        by_cohort: dict[tuple[str, str, str], list[RunRecord]] = {}
+        for r in done:
+            by_cohort.setdefault(r.cohort, []).append(r)
+        cohort = _pick(by_cohort) if by_cohort else None
+        groups = group_order(set(GROUP_ORDER) | {r.group for r in prun})
+        expected = _expected(prun, groups)
+        blocks: list[Block] = []
+        for g in groups:
+            gruns = [r for r in by_cohort.get(cohort, []) if r.group == g] if cohort else []
+            by_split: dict[str, list[RunRecord]] = {}
+            for r in gruns:
+                by_split.setdefault(r.split_hash, []).append(r)
+            split = _pick(by_split) if by_split else ""
+            main_runs = by_split.get(split, [])
+            if main_runs:
+                cells, source = _block_cells(main_runs), "runs"
+            else:
+                cells = _split_file_cells(protocol, g, splits_dir)
+                source = f"{splits_dir / protocol / (g + '.yaml')}" if cells else "none"
+            grid_hash, code, profile = cohort if cohort else ("", "", "")
+            block = Block(protocol, g, grid_hash, split, code, profile, cells, main_runs, True, source)
+            by_method: dict[str, list[RunRecord]] = {}
+            for r in main_runs:
+                by_method.setdefault(r.method, []).append(r)
+            for m, mruns in by_method.items():
+                block.results[m] = pool_method(m, mruns, cells)
+            for m in method_order({mm for (gg, mm) in expected if gg == g}):
+                have = set(block.results[m].seeds) if m in block.results else set()
+                for s in sorted(expected[(g, m)] - have):
+                    block.missing.append(
+                        {"method": m, "seed": s, "command": _run_command(m, g, protocol, s, block, runs_root)}
+                    )
+            blocks.append(block)
+            for r in prun:
+                if r.group == g and not r.complete:
+                    incomplete.append(
+                        {
+                            "path": str(r.path),
+                            "protocol": protocol,
+                            "group": g,
+                            "method": r.method,
+                            "seed": r.seed,
+                            "reason": r.reason,
+                            "command": _run_command(r.method, g, protocol, r.seed, block, runs_root),
+                        }
+                    )
+            # every other complete run of this group is shown apart, one block per provenance key
+            main_keys = {r.block_key for r in main_runs}
+            others: dict[tuple, list[RunRecord]] = {}
+            for r in done:
+                if r.group == g and r.block_key not in main_keys:
+                    others.setdefault(r.block_key, []).append(r)
+            for key, oruns in sorted(others.items()):
+                _, _, gh, sh, cv, pf = key
+                ob = Block(protocol, g, gh, sh, cv, pf, _block_cells(oruns), oruns, False)
+                ob.differs = [
+                    name
+                    for name, a, b in (
+                        ("grid hash", gh, grid_hash),
+                        ("split hash", sh, split),
+                        ("code version", cv, code),
+                        ("profile", pf, profile),
+                    )
+                    if a != b
+                ]
+                om: dict[str, list[RunRecord]] = {}
+                for r in oruns:
+                    om.setdefault(r.method, []).append(r)
+                for m, mruns in om.items():
+                    ob.results[m] = pool_method(m, mruns, ob.cells)
+                apart.append(ob)
+        protocols[protocol] = {
+            "cohort": cohort,
+            "blocks": blocks,
+            "ablation": _ablation(blocks),
+        }
+    sweeps = {p: read_sweeps(runs_root, p) for p in protocols}
+    return Leaderboard(runs_root, protocols, apart, incomplete, sweeps)
+
+
+def _ablation(blocks: Sequence[Block]) -> dict[str, Any] | None:
+    """The Table-3 block: for each ablation method, its Avg per group and the mean over the ablated groups."""
+    groups = [b for b in blocks if any(m in b.results for m in ABLATIONS)]
+    if not groups:
+        return None
+    rows = {}
+    for method, _, _ in TABLE3_ROWS:
+        per_group = {b.group: b.results[method].avg_once for b in groups if method in b.results}
+        overall = None
+        if len(per_group) == len(groups):
+            res = [b.results[method] for b in groups]
+            overall = seed_bootstrap_mean([r.once for r in res], [r.episodes for r in res])
+        rows[method] = {"per_group": per_group, "overall": overall}
+    return {"groups": [b.group for b in groups], "rows": rows}

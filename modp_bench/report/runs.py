@@ -1,0 +1,145 @@
+"""Run discovery: finished run folders read and validated (docs/architecture.md, "Run folders"), sweep records."""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..errors import BenchError
+
+DEFAULT_RUNS = Path("results/runs")
+DEFAULT_OUT = Path("results")
+_SEED_DIR = re.compile(r"seed(\d+)$")
+
+
+@dataclass
+class RunRecord:
+    """One run folder ``<root>/<protocol>/<group>/<method>/seed<k>/``."""
+
+    path: Path
+    protocol: str
+    group: str
+    method: str
+    seed: int
+    complete: bool
+    reason: str = ""
+    grid_hash: str = ""
+    split_hash: str = ""
+    code_version: str = ""
+    profile: str = ""
+    date: str = ""
+    cells: dict[str, dict[str, int]] = field(default_factory=dict)
+    timing: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def metrics_path(self) -> Path:
+        return self.path / "metrics.json"
+
+    @property
+    def cohort(self) -> tuple[str, str, str]:
+        return (self.grid_hash, self.code_version, self.profile)
+
+    @property
+    def block_key(self) -> tuple[str, str, str, str, str, str]:
+        return (self.protocol, self.group, self.grid_hash, self.split_hash, self.code_version, self.profile)
+
+
+def _field(d: Mapping[str, Any], key: str, typ: type | tuple[type, ...], file: Path, where: str = "") -> Any:
+    name = f"{where}{key}"
+    if key not in d:
+        raise BenchError("missing required field", file, name)
+    v = d[key]
+    if isinstance(v, bool) and typ in (int, (int, float)):
+        raise BenchError(f"expected a number, got {v!r}", file, name)
+    if not isinstance(v, typ):
+        raise BenchError(f"expected {getattr(typ, '__name__', typ)}, got {type(v).__name__}", file, name)
+    return v
+
+
+def load_run(path: Path, protocol: str, group: str, method: str, seed: int) -> RunRecord:
+    """Read and validate one run folder. Unfinished runs come back with ``complete=False`` and a reason;
+    a finished run whose metrics.json contradicts the schema or its folder raises a BenchError."""
+    rec = RunRecord(path, protocol, group, method, seed, complete=False)
+    mpath = rec.metrics_path
+    if not mpath.is_file():
+        rec.reason = "no metrics.json (running, killed or failed; see run.log in the folder)"
+        return rec
+    try:
+        m = json.loads(mpath.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        rec.reason = f"metrics.json unreadable ({exc.__class__.__name__}: {exc})"
+        return rec
+    if not isinstance(m, dict):
+        raise BenchError("expected a JSON object", mpath)
+    if m.get("complete") is not True:
+        rec.reason = f"complete: {json.dumps(m.get('complete'))}"
+        return rec
+    suite = m.get("suite", "grid")
+    if suite != "grid":
+        raise BenchError(f"a {suite!r} run in a grid runs folder (use --suite {suite})", mpath, "suite")
+    for key, expected in (("protocol", protocol), ("group", group), ("method", method), ("seed", seed)):
+        got = _field(m, key, int if key == "seed" else str, mpath)
+        if got != expected:
+            raise BenchError(f"{got!r} does not match the run folder ({expected!r})", mpath, key)
+    rec.grid_hash = _field(m, "grid_hash", str, mpath)
+    rec.split_hash = _field(m, "split_hash", str, mpath)
+    rec.profile = str(m.get("profile", ""))
+    prov = m.get("provenance") if isinstance(m.get("provenance"), dict) else {}
+    rec.code_version = str(prov.get("commit", "unknown"))
+    rec.date = str(prov.get("date", ""))
+    cells = _field(m, "cells", dict, mpath)
+    if not cells:
+        raise BenchError("no held-out cells", mpath, "cells")
+    for key, c in cells.items():
+        w = f"cells.{key}."
+        if not isinstance(c, dict):
+            raise BenchError("expected an object", mpath, f"cells.{key}")
+        n = _field(c, "episodes", int, mpath, w)
+        if n <= 0:
+            raise BenchError("must be positive", mpath, f"{w}episodes")
+        counts = {"episodes": n}
+        for cnt, rate in (("successes_once", "success_once"), ("successes_at_end", "success_at_end")):
+            k = _field(c, cnt, int, mpath, w)
+            if not 0 <= k <= n:
+                raise BenchError(f"{k} outside [0, {n}]", mpath, f"{w}{cnt}")
+            if rate in c and abs(float(c[rate]) - k / n) > 1e-6:
+                raise BenchError(f"{c[rate]} != {cnt}/episodes = {k}/{n}", mpath, f"{w}{rate}")
+            counts[cnt] = k
+        rec.cells[str(key)] = counts
+    timing = m.get("timing") if isinstance(m.get("timing"), dict) else {}
+    rec.timing = {k: float(v) for k, v in timing.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+    rec.complete = True
+    return rec
+
+
+def discover_runs(root: Path) -> list[RunRecord]:
+    """Every ``<protocol>/<group>/<method>/seed<k>`` folder under ``root``, sorted."""
+    out = []
+    for path in sorted(root.glob("*/*/*/seed*")):
+        match = _SEED_DIR.fullmatch(path.name)
+        if not path.is_dir() or not match:
+            continue
+        method_dir = path.parent
+        group_dir = method_dir.parent
+        out.append(load_run(path, group_dir.parent.name, group_dir.name, method_dir.name, int(match.group(1))))
+    return out
+
+
+def read_sweeps(root: Path, protocol: str) -> list[dict]:
+    """The sweep records ``modp-bench sweep`` appends to ``<root>/<protocol>/sweeps.jsonl``."""
+    path = root / protocol / "sweeps.jsonl"
+    if not path.is_file():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            continue  # a sweep killed while appending leaves a partial last line
+        if isinstance(rec, dict) and isinstance(rec.get("wall_s"), (int, float)):
+            out.append(rec)
+    return out
