@@ -177,6 +177,24 @@ def run(
     grid: Path | None = GRID_OPT,
 ) -> None:
     """Train a method on a split's training cells and evaluate it on the held-out cells."""
+    if suite == "metaworld":
+        from .metaworld_suite.run import run_metaworld
+
+        run_metaworld(
+            method=method,
+            seed=seed,
+            profile=profile,
+            steps=steps,
+            episodes=episodes,
+            out=out,
+            demos=demos,
+            init=init,
+            freeze_trunk=freeze_trunk,
+            overrides=_parse_sets(sets),
+            device=device,
+            tasks=tasks,
+        )
+        return
     from .run import run_cmd
 
     run_cmd(
@@ -195,7 +213,6 @@ def run(
         freeze_trunk=freeze_trunk,
         overrides=_parse_sets(sets),
         device=device,
-        tasks=tasks,
         grid_path=grid,
     )
 
@@ -263,7 +280,7 @@ def bench(
     grid: Path | None = GRID_OPT,
 ) -> None:
     """Micro-benchmarks (not tests): training speed per method, MoDP routing costs, top-k vs exact."""
-    from .benchmarks import bench_cmd
+    from .bench import bench_cmd
 
     bench_cmd(what=what, steps=steps, out=out, run=run, episodes=episodes, grid_path=grid)
 

@@ -289,34 +289,12 @@ def run_cmd(
     freeze_trunk: bool = False,
     overrides: dict[str, str] | None = None,
     device: str = "auto",
-    tasks: str = "mt21",
     grid_path: Path | None = None,
     console: Console | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Train ``method`` on the split's training cells and evaluate it; returns the metrics dict."""
-    if suite == "metaworld":
-        from .metaworld_suite.run import run_metaworld
-
-        return run_metaworld(
-            method=method,
-            group=group,
-            suite=suite,
-            protocol=protocol,
-            seed=seed,
-            profile=profile,
-            steps=steps,
-            episodes=episodes,
-            out=out,
-            demos=demos,
-            splits_dir=splits_dir,
-            init=init,
-            freeze_trunk=freeze_trunk,
-            overrides=overrides,
-            device=device,
-            tasks=tasks,
-            grid_path=grid_path,
-        )
+    """Train ``method`` on the split's training cells and evaluate it; returns the metrics dict (the grid suite;
+    ``modp-bench run --suite metaworld`` goes to :func:`modp_bench.metaworld_suite.run.run_metaworld`)."""
     if suite != "grid":
         raise BenchError(f"unknown suite {suite!r} (known: grid, metaworld)", None, "--suite")
     from .splits import load_split, normalize_group, normalize_protocol, split_path

@@ -14,7 +14,7 @@ from helpers import collect_tiny, run_args, run_cli
 from test_modp import E2E_TINY, SMALL, TINY, dataset, modp, obs, random_masks
 from typer.testing import CliRunner
 
-from modp_bench.benchmarks_routing import JSON, MD, PARTIAL, load_modp_run, routing, verdict
+from modp_bench.bench.routing import JSON, MD, PARTIAL, load_modp_run, routing, verdict
 from modp_bench.cli import app
 from modp_bench.train import CHECKPOINT, CHECKPOINT_FORMAT
 

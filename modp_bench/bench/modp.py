@@ -26,8 +26,8 @@ from typing import Any
 
 import torch
 
-from . import provenance
-from .models.hpt import ModelConfig
+from .. import provenance
+from ..models.hpt import ModelConfig
 
 GAMMAS = (0.01, 0.05, 0.1)
 
@@ -75,7 +75,7 @@ class SyntheticDataset:
 
 def _hpt_setup() -> tuple[ModelConfig, int]:
     """The ModelConfig of baselines/hpt.yaml's default size and the quick profile's batch size."""
-    from .methods import resolve_method
+    from ..methods import resolve_method
 
     cfg, _ = resolve_method("hpt", "quick")
     return ModelConfig(**cfg["model"]), int(cfg["train"]["batch_size"])
@@ -83,22 +83,22 @@ def _hpt_setup() -> tuple[ModelConfig, int]:
 
 def _grid_setup() -> tuple[list[tuple[str, str]], tuple[dict, dict, dict], list[tuple[str, str]]]:
     """Training cells of the canonical cross-domain split, real per-cell dims, and the split's test cells."""
-    from .benchmarks import _grid_dims
-    from .grid.config import load_grid
-    from .runtime import configure
+    from ..grid.config import load_grid
+    from ..runtime import configure
+    from .dims import grid_dims
 
     configure()
-    from .splits import load_split, split_path
+    from ..splits import load_split, split_path
 
     grid = load_grid()
     split = load_split(split_path("splits", "canonical", "cross-domain"), grid)
     cells, test = list(split.train), list(split.test)
-    return cells, _grid_dims(sorted(set(cells) | set(test))), test
+    return cells, grid_dims(sorted(set(cells) | set(test))), test
 
 
 def _step_fn(policy: torch.nn.Module, dataset: SyntheticDataset, batch_size: int, seed: int):
     """One training step as train.py runs it (its AdamW groups, clipping, after_step)."""
-    from .train import TrainConfig, build_optimizer
+    from ..train import TrainConfig, build_optimizer
 
     opt = build_optimizer(policy, TrainConfig())
     gen = torch.Generator().manual_seed(seed)
@@ -123,7 +123,7 @@ def _step_fn(policy: torch.nn.Module, dataset: SyntheticDataset, batch_size: int
 
 def _mask_study(base: torch.nn.Module, dataset: SyntheticDataset, default: Any) -> dict:
     """What ``prepare`` gives on π_base: mask density per γ, the masks' cost in loss, what x carries, AEPD purity."""
-    from .models.modp import MoDPPolicy
+    from ..models.modp import MoDPPolicy
 
     rows = {}
     for gamma in GAMMAS:
@@ -162,9 +162,9 @@ def bench_modp(
     configurations; the exact mixtures (≈ K² × the trunk work) get ``rounds_slow`` rounds (default
     ``max(3, steps // 4)``). Two untimed warm-up steps each.
     """
-    from .methods import resolve_method
-    from .models.hpt import HPTPolicy
-    from .models.modp import MoDPConfig, MoDPPolicy
+    from ..methods import resolve_method
+    from ..models.hpt import HPTPolicy
+    from ..models.modp import MoDPConfig, MoDPPolicy
 
     prov = provenance.collect()  # at the start: the commit whose code is measured
     out = Path(out)
@@ -340,7 +340,7 @@ def _markdown(r: dict) -> str:
     return "\n".join(lines) + "\n" + provenance.markdown_footer(r["provenance"])
 
 
-if __name__ == "__main__":  # pragma: no cover - `python -m modp_bench.benchmarks_modp [steps]`
+if __name__ == "__main__":  # pragma: no cover - `python -m modp_bench.bench.modp [steps]`
     import sys
 
     bench_modp(int(sys.argv[1]) if len(sys.argv) > 1 else 20)

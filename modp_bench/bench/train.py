@@ -1,11 +1,5 @@
-"""``modp-bench bench``: micro-benchmarks (not tests).
-
-``train``: optimiser steps/s and CPU time per sample of hpt, modp and mlp at their recipes (and hpt, mlp under
-the per-agent interface) on synthetic batches shaped like the grid (the real per-cell dims under each interface,
-the training cells of the canonical cross-domain split); writes ``results/bench_train.md``. ``modp``: MoDP's
-routing costs (:mod:`modp_bench.benchmarks_modp`). ``routing``: a trained MoDP run evaluated with its top-k
-routing and with the exact mixture (:mod:`modp_bench.benchmarks_routing`).
-"""
+"""``modp-bench bench train``: optimiser steps/s and CPU time per sample of hpt, modp and mlp at their recipes
+(and hpt, mlp under the per-agent interface) on synthetic batches shaped like the grid."""
 
 from __future__ import annotations
 
@@ -17,49 +11,8 @@ import torch
 from rich.console import Console
 from rich.table import Table
 
-from . import provenance
-from .errors import BenchError
-
-
-def bench_cmd(
-    what: str,
-    steps: int,
-    out: Path,
-    run: Path | None = None,
-    episodes: int = 30,
-    grid_path: Path | None = None,
-) -> None:
-    if what == "routing":
-        from .benchmarks_routing import bench_routing
-
-        if run is None:
-            raise BenchError("the routing bench needs a MoDP run folder", None, "--run")
-        bench_routing(Path(run), episodes, Path(out), grid_path=grid_path)
-        return
-    if steps <= 0:
-        raise BenchError("must be positive", None, "--steps")
-    if what == "train":
-        bench_train(steps, Path(out))
-    elif what == "modp":
-        from .benchmarks_modp import bench_modp
-
-        bench_modp(steps, Path(out))
-    else:
-        raise BenchError(f"unknown benchmark {what!r} (known: train, modp, routing)", None, "what")
-
-
-def _grid_dims(cells: list[tuple[str, str]]) -> tuple[dict, dict, dict]:
-    from .grid.config import load_grid
-    from .grid.make import cell_dims
-
-    grid = load_grid()
-    agent_dims, env_dims, action_dims = {}, {}, {}
-    for agent in sorted({a for a, _ in cells}):
-        d = cell_dims(grid, agent, next(e for a, e in cells if a == agent))
-        agent_dims[agent], action_dims[agent] = d["agent_obs"], d["action"]
-    for env in sorted({e for _, e in cells}):
-        env_dims[env] = cell_dims(grid, next(a for a, e in cells if e == env), env)["env_obs"]
-    return agent_dims, env_dims, action_dims
+from .. import provenance
+from ..errors import BenchError
 
 
 def _sync(device: torch.device) -> None:
@@ -84,8 +37,8 @@ def _synthetic_batches(cells, dims, per_cell: int, horizon: int, gen: torch.Gene
 
 def _interface_dims(grid, cells: list[tuple[str, str]], interface) -> tuple[dict, dict, dict]:
     """Real per-cell dims under ``interface``: one observation of each agent's and env's first cell, encoded."""
-    from .grid.make import make_cell_env
-    from .interface import obs_arrays
+    from ..grid.make import make_cell_env
+    from ..interface import obs_arrays
 
     agent_dims, env_dims, action_dims = {}, {}, {}
     for a, e in cells:
@@ -114,7 +67,7 @@ class _Batches:
 
 def _time_steps(policy: torch.nn.Module, batches: list[dict], steps: int, device: torch.device) -> tuple[float, float]:
     """(wall s, process CPU s) per optimiser step, after 2 warm-up steps."""
-    from .train import TrainConfig, build_optimizer
+    from ..train import TrainConfig, build_optimizer
 
     opt = build_optimizer(policy, TrainConfig(steps=steps + 2))
     policy.train()
@@ -136,13 +89,13 @@ def bench_train(steps: int, out: Path, console: Console | None = None) -> Path:
     """Time ``steps`` optimiser steps (after 2 warm-up steps) of hpt, modp and mlp at their recipes and of hpt
     and mlp under the per-agent interface too, on synthetic batches of the real dims; write
     ``out/bench_train.md``."""
-    from .data.dataset import to_device
-    from .grid.config import load_grid
-    from .interface import get_interface
-    from .methods import resolve_method
-    from .models.modp import MoDPPolicy
-    from .policies import build_policy_model
-    from .splits import load_split, split_path
+    from ..data.dataset import to_device
+    from ..grid.config import load_grid
+    from ..interface import get_interface
+    from ..methods import resolve_method
+    from ..models.modp import MoDPPolicy
+    from ..policies import build_policy_model
+    from ..splits import load_split, split_path
 
     console = console or Console()
     grid = load_grid()

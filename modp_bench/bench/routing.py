@@ -37,8 +37,8 @@ import yaml
 from rich.console import Console
 from rich.table import Table
 
-from . import provenance
-from .errors import BenchError
+from .. import provenance
+from ..errors import BenchError
 
 MD = "bench_routing.md"
 JSON = "bench_routing.json"
@@ -71,10 +71,10 @@ def load_modp_run(run_dir: Path, device: torch.device | str = "cpu") -> dict[str
     Returns ``{"policy", "normalizers", "config", "metrics", "modp", "checkpoint_sha256"}``; every problem is a
     one-line :class:`BenchError` naming the file and field.
     """
-    from .data.normalize import Normalizers
-    from .models.modp import MoDPConfig, MoDPPolicy
-    from .run import CONFIG, METRICS, build_hpt
-    from .train import CHECKPOINT, CHECKPOINT_FORMAT, load_checkpoint
+    from ..data.normalize import Normalizers
+    from ..models.modp import MoDPConfig, MoDPPolicy
+    from ..run import CONFIG, METRICS, build_hpt
+    from ..train import CHECKPOINT, CHECKPOINT_FORMAT, load_checkpoint
 
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
@@ -158,7 +158,7 @@ def _sha256(path: Path) -> str:
 @contextlib.contextmanager
 def routing(policy: torch.nn.Module, topk: int) -> Iterator[torch.nn.Module]:
     """The same MoDP module with ``route_topk = topk`` (validated; 0 = exact mixture) inside the block."""
-    from .models.modp import MoDPConfig
+    from ..models.modp import MoDPConfig
 
     saved = policy.cfg
     policy.cfg = MoDPConfig.from_dict({**saved.to_dict(), "route_topk": int(topk)})
@@ -170,14 +170,14 @@ def routing(policy: torch.nn.Module, topk: int) -> Iterator[torch.nn.Module]:
 
 # -- measurement --------------------------------------------------------------------------------------------------
 def _wilson(k: int, n: int) -> list[float]:
-    from .stats import wilson_interval
+    from ..stats import wilson_interval
 
     return [round(x, 4) for x in wilson_interval(k, n)]
 
 
 def verdict(topk: tuple[int, int], exact: tuple[int, int]) -> dict[str, Any]:
     """:data:`RULE` on ``(successes, episodes)`` of the two modes, pooled over cells."""
-    from .stats import wilson_interval
+    from ..stats import wilson_interval
 
     (kt, nt), (ke, ne) = topk, exact
     pt, pe = kt / nt, ke / ne
@@ -236,10 +236,10 @@ def bench_routing(
     progress: bool = True,
 ) -> Path:
     """Evaluate a trained MoDP run with its trained top-k routing and with the exact mixture; write the bar."""
-    from .evaluate import PolicyActor, evaluate
-    from .grid.config import DEFAULT_GRID, cell_key, load_grid
-    from .interface import get_interface
-    from .run import resolve_device
+    from ..evaluate import PolicyActor, evaluate
+    from ..grid.config import DEFAULT_GRID, cell_key, load_grid
+    from ..interface import get_interface
+    from ..run import resolve_device
 
     console = console or Console()
     if episodes <= 0:
@@ -349,8 +349,8 @@ def bench_routing(
 
 
 def _result(loaded, run_dir, grid, grid_file, cells, episodes, stop, parallel, k_trained, done) -> dict[str, Any]:
-    from .grid.config import cell_key
-    from .seeds import eval_seeds
+    from ..grid.config import cell_key
+    from ..seeds import eval_seeds
 
     cfg, metrics = loaded["config"], loaded["metrics"]
     keys = [cell_key(*c) for c in cells]
