@@ -307,10 +307,10 @@ def run_cmd(
     cfg, method_file = resolve_method(method, profile, steps, episodes, overrides)
     grid = load_grid(grid_path)
     split = load_split(split_path(splits_dir, protocol, group), grid)
-    from .seeds import SEED_SETS
+    from .sections import DataConfig, EvalConfig, typed_section
 
-    if str(cfg.get("eval", {}).get("seeds", "evaluation")) not in SEED_SETS:
-        raise BenchError(f"expected one of {', '.join(SEED_SETS)}", method_file, "eval.seeds")
+    ev = typed_section(EvalConfig, cfg.get("eval"), method_file, "eval")
+    typed_section(DataConfig, cfg.get("data"), method_file, "data")  # read again where the dataset is built
     interface = None
     if cfg["policy"] != "expert":
         from .interface import get_interface
@@ -324,7 +324,7 @@ def run_cmd(
 
         TrainConfig.from_dict(cfg["train"], str(method_file))
         check_model("hpt" if cfg["policy"] == "modp" else cfg["policy"], cfg["model"], method_file)
-    eval_cells = parse_eval_cells(cfg.get("eval", {}).get("cells", "all"), list(split.test), grid, method_file)
+    eval_cells = parse_eval_cells(ev.cells, list(split.test), grid, method_file)
     dev = resolve_device(device)
     if init is not None:
         if not Path(init).exists():
@@ -390,18 +390,17 @@ def run_cmd(
 
     from .evaluate import evaluate, results_table
 
-    ev = cfg["eval"]
     cells, eval_s = evaluate(
         grid,
         eval_cells,
         make_actor,
-        int(ev["episodes"]),
-        stop_at_success=bool(ev.get("stop_at_success", False)),
-        parallel_envs=int(ev.get("parallel_envs", 1)),
+        ev.episodes,
+        stop_at_success=ev.stop_at_success,
+        parallel_envs=ev.parallel_envs,
         run_dir=run_dir,
         progress=progress,
         console=console,
-        seed_set=str(ev.get("seeds", "evaluation")),
+        seed_set=ev.seeds,
     )
     metrics = _metrics(cfg, split, grid, profile, train_steps, cells, train_info, eval_s)
     if record:
@@ -457,7 +456,9 @@ def _train_policy(
     if cfg["policy"] == "modp":
         base, normalizers = _modp_base(cfg, demos, out, console, progress, base_args)
     horizon = int(cfg["model"]["horizon"])
-    val_episodes = int(cfg.get("data", {}).get("val_episodes", 2))
+    from .sections import DataConfig, typed_section
+
+    val_episodes = typed_section(DataConfig, cfg.get("data"), method_file, "data").val_episodes
     dataset = ChunkDataset(episodes, horizon, val_episodes, normalizers, interface)
     dims = dataset.dims()
     sharing = dataset.sharing()

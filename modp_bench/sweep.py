@@ -284,15 +284,18 @@ def check_methods(
     episodes."""
     from .methods import resolve_method
     from .policies import check_model
+    from .sections import DataConfig, EvalConfig, typed_section
     from .train import TrainConfig
 
     out = {}
     for m in methods:
         cfg, path = resolve_method(m, profile, None, episodes, dict(overrides))
+        ev = typed_section(EvalConfig, cfg.get("eval"), path, "eval")
+        typed_section(DataConfig, cfg.get("data"), path, "data")
         if cfg["policy"] != "expert":
             TrainConfig.from_dict(cfg["train"], str(path))
             check_model("hpt" if cfg["policy"] == "modp" else cfg["policy"], cfg["model"], path)
-        out[m] = int(cfg.get("eval", {}).get("episodes", 30))
+        out[m] = ev.episodes
     return out
 
 

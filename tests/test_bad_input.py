@@ -121,3 +121,19 @@ def test_a_control_mode_the_robot_lacks_is_one_line(tmp_path: Path) -> None:
     out = " ".join(r.output.split())
     assert r.exit_code == 2 and "control_mode: cannot build" in out and "pd_joint_nope" in out, r.output
     assert "Traceback" not in r.output
+
+
+@pytest.mark.parametrize(
+    ("override", "field"),
+    [
+        ("eval.episodes=0", "eval.episodes"),
+        ("eval.parallel_envs=0", "eval.parallel_envs"),
+        ("eval.stop_at_success=3", "eval.stop_at_success"),
+        ("data.val_episodes=-1", "data.val_episodes"),
+    ],
+)
+def test_typed_eval_and_data_sections(tmp_path: Path, override: str, field: str) -> None:
+    out = tmp_path / "out"
+    r = CliRunner().invoke(app, ["run", "--method", "mlp", "--set", override, "--out", str(out)])
+    assert r.exit_code == 2 and f"{field}:" in " ".join(r.output.split()), r.output
+    assert not out.exists()
