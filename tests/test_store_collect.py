@@ -255,7 +255,8 @@ def _record(tmp: Path, cell: tuple[str, str], lean: bool, seeds: list[int], max_
     through ManiSkill's RecordEpisode or collect's recorder; returns (HDF5 digest, JSON episodes)."""
     from mani_skill.utils.wrappers.record import RecordEpisode
 
-    from modp_bench.data.collect import REWARD_MODE, _json_written_at_close, _recorder_class
+    from modp_bench.data.collect import REWARD_MODE
+    from modp_bench.data.recorder import _json_written_at_close, _recorder_class
     from modp_bench.experts import expert_for
     from modp_bench.grid.make import make_cell_env
 
@@ -287,7 +288,7 @@ def test_collect_recorder_writes_what_record_episode_writes(cell, tmp_path):
 
 @pytest.mark.sim
 def test_collect_recorder_refuses_a_state_that_differs_from_get_state_dict(tmp_path, monkeypatch):
-    from modp_bench.data import collect
+    from modp_bench.data import recorder as collect
 
     real = collect._StateReader.__call__
 
@@ -304,7 +305,7 @@ def test_collect_recorder_refuses_a_state_that_differs_from_get_state_dict(tmp_p
 def test_append_all_matches_record_episodes_step_by_step_appends():
     from mani_skill.utils import common
 
-    from modp_bench.data.collect import _append_all
+    from modp_bench.data.recorder import _append_all
 
     rng = np.random.default_rng(0)
 
@@ -350,7 +351,7 @@ def test_the_process_warm_up_changes_no_trajectory(tmp_path, monkeypatch):
 
 
 def test_raw_probe_replays_evenly_spaced_episodes_up_to_the_minimum_steps():
-    from modp_bench.data.collect import RAW_PROBE_MIN_STEPS, probe_episodes
+    from modp_bench.data.throughput import RAW_PROBE_MIN_STEPS, probe_episodes
 
     def eps(n: int, steps: int) -> list:
         return [(s, [np.zeros(7)] * steps) for s in range(n)]
