@@ -231,6 +231,7 @@ def evaluate(
     """
     from .experts.core import quiet_maniskill
     from .grid.make import make_cell_env
+    from .runtime import objects_frozen_for_gc
 
     quiet_maniskill()  # ManiSkill warns on every env build (no CUDA render device, actor poses) under the bar
     partial_path = Path(run_dir) / EVAL_PARTIAL if run_dir is not None else None
@@ -249,7 +250,7 @@ def evaluate(
         console=console,
         disable=not progress,
     )
-    with bar:
+    with bar, objects_frozen_for_gc():
         for agent, env_id in cells:
             key = cell_key(agent, env_id)
             if key in done:

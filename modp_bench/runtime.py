@@ -8,7 +8,10 @@ else ManiSkill downloads what it needs itself.
 
 from __future__ import annotations
 
+import gc
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -32,3 +35,17 @@ def asset_dir() -> Path:
     """The ManiSkill asset root in use (after :func:`configure`)."""
     configure()
     return Path(os.environ.get("MS_ASSET_DIR", Path.home() / ".maniskill"))
+
+
+@contextmanager
+def objects_frozen_for_gc() -> Iterator[None]:
+    """Exempt the objects alive now (the imported torch / SAPIEN / ManiSkill modules, ~3 x 10^5 of them) from
+    garbage collection while the block runs. ManiSkill's env build and close each call ``gc.collect()`` (to free
+    the previous scene) and the interpreter's own full collections walk every tracked object; with them frozen
+    (``gc.freeze``) a collection only walks what the block created (~0.1 s less per ``gc.collect``, ~20 % of an
+    evaluation's time). Objects made inside the block (scenes, buffers) are collected as before."""
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()

@@ -9,7 +9,6 @@ in lists and concatenated once per episode; the imports are exempted from garbag
 from __future__ import annotations
 
 import functools
-import gc
 import importlib
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -256,15 +255,8 @@ def _json_written_at_close() -> Iterator[None]:
         record_module.dump_json = real
 
 
-@contextmanager
-def _imports_frozen_for_gc() -> Iterator[None]:
-    """Exempt the objects alive before a chunk (the imported torch / SAPIEN / ManiSkill modules, ~3 x 10^5 of them)
-    from garbage collection while it runs. ManiSkill's env build and close each call ``gc.collect()`` (to free
-    the previous scene) and the interpreter's own full collections walk every tracked object; with the
-    imports frozen (``gc.freeze``) they only walk what the chunk created (0.1 s less per ``gc.collect``). Objects made
-    during the chunk (the scene, its buffers) are collected as before."""
-    gc.freeze()
-    try:
-        yield
-    finally:
-        gc.unfreeze()
+def _imports_frozen_for_gc():
+    """:func:`modp_bench.runtime.objects_frozen_for_gc` around a chunk (as a decorator)."""
+    from ..runtime import objects_frozen_for_gc
+
+    return objects_frozen_for_gc()
