@@ -177,44 +177,27 @@ def run(
     grid: Path | None = GRID_OPT,
 ) -> None:
     """Train a method on a split's training cells and evaluate it on the held-out cells."""
-    if suite == "metaworld":
-        from .metaworld_suite.run import run_metaworld
-
-        run_metaworld(
-            method=method,
-            seed=seed,
-            profile=profile,
-            steps=steps,
-            episodes=episodes,
-            out=out,
-            demos=demos,
-            init=init,
-            freeze_trunk=freeze_trunk,
-            overrides=_parse_sets(sets),
-            device=device,
-            tasks=tasks,
-        )
-        return
-    from .run import run_cmd
-
-    run_cmd(
+    common = dict(
         method=method,
-        group=group,
-        suite=suite,
-        protocol=protocol,
         seed=seed,
         profile=profile,
         steps=steps,
         episodes=episodes,
         out=out,
         demos=demos,
-        splits_dir=splits_dir,
         init=init,
         freeze_trunk=freeze_trunk,
         overrides=_parse_sets(sets),
         device=device,
-        grid_path=grid,
     )
+    if suite == "metaworld":
+        from .metaworld_suite.run import run_metaworld
+
+        run_metaworld(**common, tasks=tasks)
+        return
+    from .run import run_cmd
+
+    run_cmd(**common, group=group, suite=suite, protocol=protocol, splits_dir=splits_dir, grid_path=grid)
 
 
 @command()
