@@ -104,6 +104,7 @@ def load_method(name: str, baselines: Path | None = None, _chain: tuple[str, ...
         raise BenchError("a method file must be a mapping", path)
     if raw.get("method") != name:
         raise BenchError(f"expected {name!r} (the file name), got {raw.get('method')!r}", path, "method")
+    own_plugin = raw.get("plugin")  # relative to this file; a parent's plugin was loaded with the parent
     parent = raw.get("extends")
     if parent:
         if parent in _chain or parent == name:
@@ -113,8 +114,8 @@ def load_method(name: str, baselines: Path | None = None, _chain: tuple[str, ...
         if "model_sizes" in raw:  # a file's own model sizes replace the parent's (its policy may differ)
             base.pop("model_sizes", None)
         raw = deep_merge(base, {k: v for k, v in raw.items() if k != "extends"})
-    if raw.get("plugin") is not None:
-        load_plugin(path, raw["plugin"])
+    if own_plugin is not None:
+        load_plugin(path, own_plugin)
     from .policies import registered_policies
 
     known = (*registered_policies(), *SPECIAL_POLICIES)

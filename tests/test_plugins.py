@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -109,6 +110,19 @@ def test_bad_plugins_are_one_line_errors(user_methods: Path, tmp_path: Path) -> 
         assert r.exit_code == 2 and msg in r.output and "Traceback" not in r.output, (edit, r.output)
         assert len(r.output.strip().splitlines()) <= 3, r.output  # one message (rich may wrap it)
         assert not out.exists()
+
+
+def test_a_method_extending_a_plugin_method_from_another_folder(user_methods: Path, tmp_path: Path, monkeypatch):
+    from modp_bench.methods import resolve_method
+
+    other = tmp_path / "other_methods"
+    other.mkdir()
+    (other / "throwaway-wide.yaml").write_text(
+        yaml.safe_dump({"method": "throwaway-wide", "extends": "throwaway", "model": {"width": 32}})
+    )
+    monkeypatch.setenv("MODP_BASELINES", os.pathsep.join([str(other), str(user_methods)]))
+    cfg, path = resolve_method("throwaway-wide", "quick")
+    assert path.parent == other and cfg["policy"] == "throwaway-linear" and cfg["model"]["width"] == 32
 
 
 def test_sweep_sees_user_methods(user_methods: Path) -> None:
