@@ -324,6 +324,10 @@ def run_cmd(
 
         TrainConfig.from_dict(cfg["train"], str(method_file))
         check_model("hpt" if cfg["policy"] == "modp" else cfg["policy"], cfg["model"], method_file)
+        if cfg["policy"] == "modp":  # before its base run trains
+            from .models.modp import MoDPConfig
+
+            MoDPConfig.from_dict(cfg.get("modp"), str(method_file))
     eval_cells = parse_eval_cells(ev.cells, list(split.test), grid, method_file)
     dev = resolve_device(device)
     if init is not None:

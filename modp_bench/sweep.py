@@ -295,6 +295,10 @@ def check_methods(
         if cfg["policy"] != "expert":
             TrainConfig.from_dict(cfg["train"], str(path))
             check_model("hpt" if cfg["policy"] == "modp" else cfg["policy"], cfg["model"], path)
+        if cfg["policy"] == "modp":
+            from .models.modp import MoDPConfig
+
+            MoDPConfig.from_dict(cfg.get("modp"), str(path))
         out[m] = ev.episodes
     return out
 

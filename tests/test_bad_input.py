@@ -60,6 +60,7 @@ def _cases(tmp_path: Path) -> dict[str, tuple[list[str], str]]:
         "model d_model": (["run", "--method", "hpt", "--set", "model.d_model=0", *runs], "model: cannot build hpt"),
         "batch size": (["run", "--method", "hpt", "--set", "train.batch_size=0", *runs], "train.batch_size"),
         "modp base size": (["run", "--method", "modp", "--set", "model.n_heads=3", *runs], "not divisible"),
+        "modp option": (["run", "--method", "modp", "--set", "modp.num_prototypes=-4", *runs], "modp.num_prototypes"),
         "init garbage": (["run", "--method", "hpt", "--init", str(garbage), *runs], "not a plain-tensor"),
         # 2. tracebacks that are one line now
         "grid sim_backend": (
@@ -85,6 +86,7 @@ CASE_NAMES = [
     "model d_model",
     "batch size",
     "modp base size",
+    "modp option",
     "init garbage",
     "grid sim_backend",
     "grid top key",
