@@ -27,13 +27,16 @@ from __future__ import annotations
 import copy
 import os
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import yaml
 
 from .errors import BenchError
 from .grid.config import load_yaml
 from .runtime import REPO_ROOT
+
+if TYPE_CHECKING:
+    from .sections import EvalConfig
 
 BASELINES_DIR = REPO_ROOT / "baselines"
 #: Policies with their own code path in ``run`` besides the registry of :mod:`modp_bench.policies`.
@@ -207,3 +210,23 @@ def resolve_method(
     for key, text in overrides.items():
         set_key(cfg, key, text, path)
     return cfg, path
+
+
+def check_config(cfg: dict[str, Any], file: Path | str) -> EvalConfig:
+    """Every typed section of a resolved method config (``eval``, ``data``, ``train``, ``model`` -- built once on
+    tiny dims -- and MoDP's ``modp``), before anything is written or trained; returns the ``eval`` section."""
+    from .sections import DataConfig, EvalConfig, typed_section
+
+    ev = typed_section(EvalConfig, cfg.get("eval"), file, "eval")
+    typed_section(DataConfig, cfg.get("data"), file, "data")
+    if cfg["policy"] != "expert":
+        from .policies import check_model
+        from .train import TrainConfig
+
+        TrainConfig.from_dict(cfg["train"], str(file))
+        check_model("hpt" if cfg["policy"] == "modp" else cfg["policy"], cfg["model"], file)
+    if cfg["policy"] == "modp":  # before its base run trains
+        from .models.modp import MoDPConfig
+
+        MoDPConfig.from_dict(cfg.get("modp"), str(file))
+    return ev

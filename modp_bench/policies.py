@@ -21,6 +21,7 @@ from typing import Any
 from torch import nn
 
 from .errors import BenchError
+from .sections import value_has_type
 
 
 @dataclass(frozen=True)
@@ -38,8 +39,7 @@ class PolicySpec:
         defaults = self.config_cls()
         for k, v in model.items():
             want = type(getattr(defaults, k))
-            ok = isinstance(v, (int, float)) and not isinstance(v, bool) if want is float else isinstance(v, want)
-            if not ok or (want is int and isinstance(v, bool)):
+            if not value_has_type(v, want):
                 raise BenchError(f"expected {want.__name__}, got {v!r}", file, f"model.{k}")
         return self.config_cls(
             **{k: (float(v) if type(getattr(defaults, k)) is float else v) for k, v in model.items()}

@@ -25,7 +25,7 @@ from . import provenance
 from .data.normalize import Normalizers
 from .errors import BenchError
 from .grid.config import Grid, cell_key, load_grid
-from .methods import resolve_method
+from .methods import check_config, resolve_method
 
 Cell = tuple[str, str]
 CONFIG = "config.yaml"
@@ -307,10 +307,8 @@ def run_cmd(
     cfg, method_file = resolve_method(method, profile, steps, episodes, overrides)
     grid = load_grid(grid_path)
     split = load_split(split_path(splits_dir, protocol, group), grid)
-    from .sections import DataConfig, EvalConfig, typed_section
 
-    ev = typed_section(EvalConfig, cfg.get("eval"), method_file, "eval")
-    typed_section(DataConfig, cfg.get("data"), method_file, "data")  # read again where the dataset is built
+    ev = check_config(cfg, method_file)  # every section, before anything is written or trained
     interface = None
     if cfg["policy"] != "expert":
         from .interface import get_interface
@@ -318,16 +316,6 @@ def run_cmd(
         interface = get_interface(str(cfg.get("interface", "per-agent")), grid, str(method_file))
         for a, e in training_cells(cfg, split) + list(split.test):
             interface.agent_key(a), interface.env_key(e)  # an agent family or env the interface lacks: BenchError
-        # the training and model sections are checked before anything is written
-        from .policies import check_model
-        from .train import TrainConfig
-
-        TrainConfig.from_dict(cfg["train"], str(method_file))
-        check_model("hpt" if cfg["policy"] == "modp" else cfg["policy"], cfg["model"], method_file)
-        if cfg["policy"] == "modp":  # before its base run trains
-            from .models.modp import MoDPConfig
-
-            MoDPConfig.from_dict(cfg.get("modp"), str(method_file))
     eval_cells = parse_eval_cells(ev.cells, list(split.test), grid, method_file)
     dev = resolve_device(device)
     if init is not None:

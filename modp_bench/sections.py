@@ -17,6 +17,13 @@ from .seeds import SEED_SETS
 T = TypeVar("T")
 
 
+def value_has_type(value: Any, want: type) -> bool:
+    """``value`` fits a field whose default has type ``want``: an int is a float, a bool is not an int."""
+    if want is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    return isinstance(value, want) and not (want is int and isinstance(value, bool))
+
+
 def typed_section(cls: type[T], raw: Any, file: Path | str | None, section: str) -> T:
     """``cls(**raw)`` with every key known and typed as the field's default (an int is a float, a bool is not an
     int), then ``check`` for ranges."""
@@ -30,12 +37,7 @@ def typed_section(cls: type[T], raw: Any, file: Path | str | None, section: str)
         if key not in known:
             raise BenchError(f"unknown key (known: {', '.join(known)})", file, f"{section}.{key}")
         want = type(getattr(defaults, key))
-        ok = (
-            isinstance(value, (int, float)) and not isinstance(value, bool)
-            if want is float
-            else isinstance(value, want) and not (want is int and isinstance(value, bool))
-        )
-        if not ok:
+        if not value_has_type(value, want):
             raise BenchError(f"expected {want.__name__}, got {value!r}", file, f"{section}.{key}")
     out = cls(**raw)
     out.check(file)  # type: ignore[attr-defined]

@@ -282,23 +282,12 @@ def check_methods(
     """Resolve every method's config under ``profile`` and the ``--set`` overrides before any run starts (a bad
     profile, key or value is one BenchError, not one failed run per job); returns each method's evaluation
     episodes."""
-    from .methods import resolve_method
-    from .policies import check_model
-    from .sections import DataConfig, EvalConfig, typed_section
-    from .train import TrainConfig
+    from .methods import check_config, resolve_method
 
     out = {}
     for m in methods:
         cfg, path = resolve_method(m, profile, None, episodes, dict(overrides))
-        ev = typed_section(EvalConfig, cfg.get("eval"), path, "eval")
-        typed_section(DataConfig, cfg.get("data"), path, "data")
-        if cfg["policy"] != "expert":
-            TrainConfig.from_dict(cfg["train"], str(path))
-            check_model("hpt" if cfg["policy"] == "modp" else cfg["policy"], cfg["model"], path)
-        if cfg["policy"] == "modp":
-            from .models.modp import MoDPConfig
-
-            MoDPConfig.from_dict(cfg.get("modp"), str(path))
+        ev = check_config(cfg, path)
         out[m] = ev.episodes
     return out
 
