@@ -41,8 +41,9 @@ import numpy as np
 
 from ..errors import BenchError
 from ..grid.config import Grid, cell_key, load_grid
+from ..runtime import objects_frozen_for_gc
 from ..seeds import DEMO_SEED_END, DEMO_SEED_START
-from .recorder import _imports_frozen_for_gc, _json_written_at_close, _recorder_class
+from .recorder import _json_written_at_close, _recorder_class
 from .store import FORMAT, CellPaths, cell_hash, cell_paths, check_meta, collect_command
 from .throughput import _probe_raw_rate, probe_episodes
 
@@ -237,7 +238,7 @@ def _warm_up_process(grid: Grid, agent: str, env: str) -> float:
     return time.process_time() - c0
 
 
-@_imports_frozen_for_gc()
+@objects_frozen_for_gc()
 def _run_chunk(
     grid: Grid,
     agent: str,

@@ -3,7 +3,7 @@
 The env state is read straight from SAPIEN (:class:`_StateReader`) instead of through ``get_state_dict()``'s
 batched torch structures, checked against it after every reset and once in motion per env; steps are buffered
 in lists and concatenated once per episode; the imports are exempted from garbage collection while a chunk runs
-(:func:`imports_frozen_for_gc`).
+(:func:`modp_bench.runtime.objects_frozen_for_gc`).
 """
 
 from __future__ import annotations
@@ -253,10 +253,3 @@ def _json_written_at_close() -> Iterator[None]:
         yield
     finally:
         record_module.dump_json = real
-
-
-def _imports_frozen_for_gc():
-    """:func:`modp_bench.runtime.objects_frozen_for_gc` around a chunk (as a decorator)."""
-    from ..runtime import objects_frozen_for_gc
-
-    return objects_frozen_for_gc()
