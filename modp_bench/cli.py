@@ -260,12 +260,18 @@ def bench(
     out: Path = typer.Option(Path("results"), "--out", help="Folder for the bench_*.md file."),
     run: Path | None = typer.Option(None, "--run", help="routing: a finished MoDP run folder (read only)."),
     episodes: int = typer.Option(30, "--episodes", help="routing: evaluation episodes per held-out cell and mode."),
+    methods: str | None = typer.Option(
+        None,
+        "--methods",
+        help="train: NAME[@INTERFACE],... method files to time, plugins included "
+        "[default: hpt,modp,mlp,hpt@per-agent,mlp@per-agent].",
+    ),
     grid: Path | None = GRID_OPT,
 ) -> None:
     """Micro-benchmarks (not tests): training speed per method, MoDP routing costs, top-k vs exact."""
     from .bench import bench_cmd
 
-    bench_cmd(what=what, steps=steps, out=out, run=run, episodes=episodes, grid_path=grid)
+    bench_cmd(what=what, steps=steps, out=out, run=run, episodes=episodes, grid_path=grid, methods=methods)
 
 
 def main() -> None:  # pragma: no cover - console entry for `python -m modp_bench`

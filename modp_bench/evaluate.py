@@ -52,9 +52,10 @@ def _flag(x: Any) -> bool:
 
 
 class PolicyActor:
-    """Runs a policy (docs/architecture.md, "Policies") in one cell: split the observation (through
-    ``interface``, :mod:`modp_bench.interface`) and normalise it, take the first action of the predicted chunk,
-    de-normalise and decode it, clip it to the action space."""
+    """Runs a policy (docs/architecture.md, "Policies") in one cell, for every suite: normalise the agent and env
+    observations, take the first action of the predicted chunk, de-normalise and decode it (:meth:`act_arrays`).
+    On the grid it also splits the observation (through ``interface``, :mod:`modp_bench.interface`) and clips
+    the action to the action space (:meth:`act_batch`, the lockstep harness's call)."""
 
     def __init__(
         self,
@@ -67,20 +68,8 @@ class PolicyActor:
         record_cap: int = 2000,
         interface: Any = None,
     ) -> None:
-        from .grid.make import split_obs
-
         normalizers.check(agent, env)
         self.interface = interface
-        if interface is None:
-            self.split_obs = split_obs
-        else:
-            from .interface import obs_arrays
-
-            def encode(obs: Any) -> tuple[np.ndarray, np.ndarray]:
-                a, e = interface.encode_obs(obs_arrays(obs), agent, env)
-                return a[0], e[0]
-
-            self.split_obs = encode
         self.policy, self.agent, self.env = policy.eval(), agent, env
         self.device = torch.device(device)
         self.na = normalizers.agent_obs[agent]
@@ -88,6 +77,17 @@ class PolicyActor:
         self.nact = normalizers.actions[agent]
         # (agent, env, agent_obs, env_obs) of the normalised inputs, for MoDP's prototype diagnostics
         self.record, self.record_left = record, record_cap
+
+    def split_obs(self, obs: Any) -> tuple[np.ndarray, np.ndarray]:
+        """A grid observation -> (agent part, env part) as the policy was trained on them."""
+        if self.interface is None:
+            from .grid.make import split_obs
+
+            return split_obs(obs)
+        from .interface import obs_arrays
+
+        a, e = self.interface.encode_obs(obs_arrays(obs), self.agent, self.env)
+        return a[0], e[0]
 
     def reset(self, env: Any, seed: int) -> None:
         space = env.action_space
@@ -98,11 +98,11 @@ class PolicyActor:
         return self.act_batch([obs])[0]
 
     @torch.inference_mode()
-    def act_batch(self, observations: list[Any]) -> list[np.ndarray]:
-        """One policy call for several envs of this cell (the harness steps them in lockstep)."""
-        parts = [self.split_obs(o) for o in observations]
-        a = self.na.normalize(torch.from_numpy(np.stack([p[0] for p in parts])).to(self.device))
-        e = self.ne.normalize(torch.from_numpy(np.stack([p[1] for p in parts])).to(self.device))
+    def act_arrays(self, agent_obs: np.ndarray, env_obs: np.ndarray) -> np.ndarray:
+        """``[B, agent dims]``, ``[B, env dims]`` raw observations -> ``[B, action dims]`` actions in the env's
+        units (decoded by the interface, not clipped)."""
+        a = self.na.normalize(torch.from_numpy(np.asarray(agent_obs, np.float32)).to(self.device))
+        e = self.ne.normalize(torch.from_numpy(np.asarray(env_obs, np.float32)).to(self.device))
         if self.record is not None and self.record_left > 0:
             self.record.append((self.agent, self.env, a[: self.record_left].cpu(), e[: self.record_left].cpu()))
             self.record_left -= min(self.record_left, a.shape[0])
@@ -110,6 +110,12 @@ class PolicyActor:
         actions = self.nact.denormalize(chunk[:, 0].float().cpu()).numpy()
         if self.interface is not None:
             actions = self.interface.decode_actions(actions, self.agent)
+        return actions
+
+    def act_batch(self, observations: list[Any]) -> list[np.ndarray]:
+        """One policy call for several envs of this cell (the harness steps them in lockstep)."""
+        parts = [self.split_obs(o) for o in observations]
+        actions = self.act_arrays(np.stack([p[0] for p in parts]), np.stack([p[1] for p in parts]))
         return list(np.clip(actions, self.low, self.high).astype(np.float32))
 
 

@@ -228,5 +228,8 @@ def check_config(cfg: dict[str, Any], file: Path | str) -> EvalConfig:
     if cfg["policy"] == "modp":  # before its base run trains
         from .models.modp import MoDPConfig
 
+        if not cfg.get("base_method"):
+            raise BenchError("policy modp builds on a finished HPT run: name it with base_method:", file, "base_method")
+
         MoDPConfig.from_dict(cfg.get("modp"), str(file))
     return ev

@@ -7,8 +7,9 @@ A method YAML names its policy (``policy: hpt``); the policy's Python file regis
 
 ``build(cfg, dims, sharing)`` gets the typed ``model:`` section, ``(agent_dims, env_dims, action_dims)`` and the
 interface's sharing (:mod:`modp_bench.interface`). A run's checkpoint keeps the policy name, model section,
-dims and sharing, which :func:`build_policy_model` needs to rebuild it (``run.load_hpt_run``). ``modp`` (built
-on a finished base run) and ``expert`` (nothing trained) are handled by :mod:`modp_bench.run`.
+dims and sharing, which :func:`build_policy_model` needs to rebuild it (``pipeline.load_policy_run``). ``modp``
+(built on a finished base run) is built by :mod:`modp_bench.pipeline`; ``expert`` (nothing trained) runs on the
+grid only (:mod:`modp_bench.run`).
 """
 
 from __future__ import annotations

@@ -1,5 +1,6 @@
 """``modp-bench run``: resolve a method's config, train it on a split's training cells, evaluate it on the
-held-out cells, write the run folder (docs/architecture.md, "Run folders").
+held-out cells, write the run folder (docs/architecture.md, "Run folders"). The grid suite's adapter over
+:mod:`modp_bench.pipeline`: splits, ManiSkill cells and the lockstep harness.
 
 ``results/runs/<protocol>/<group>/<method>/seed<k>/`` holds ``config.yaml`` (the resolved config, written
 first), ``train_log.csv``, ``checkpoint.pt``, ``eval_cells.json`` (cells evaluated so far) and, last,
@@ -10,118 +11,37 @@ an error: nothing is overwritten.
 
 from __future__ import annotations
 
-import json
-import os
-import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import torch
-import yaml
 from rich.console import Console
 
-from . import provenance
 from .data.normalize import Normalizers
 from .errors import BenchError
 from .grid.config import Grid, cell_key, load_grid
 from .methods import check_config, resolve_method
+from .pipeline import (
+    METRICS,
+    base_run,
+    check_init,
+    check_run_dir,
+    done_line,
+    metrics_tail,
+    resolve_device,
+    train_policy,
+    write_config,
+    write_metrics,
+)
 
 Cell = tuple[str, str]
-CONFIG = "config.yaml"
-METRICS = "metrics.json"
 DEFAULT_RUNS = Path("results/runs")
 DEFAULT_DEMOS = Path("data/demos")
-#: Config entries that locate inputs but do not change the run (moving the demos folder is fine).
-_LOCATION_KEYS = ("demos", "device")
 
 
 # -- small helpers --------------------------------------------------------------------------------------------
-def resolve_device(device: str) -> torch.device:
-    d = str(device).strip().lower()
-    if d == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if d == "cpu":
-        return torch.device("cpu")
-    if d.startswith("cuda"):
-        if not torch.cuda.is_available():
-            raise BenchError("CUDA is not available in this torch build / on this machine", None, "--device")
-        return torch.device(d)
-    raise BenchError(f"unknown device {device!r} (known: auto, cpu, cuda)", None, "--device")
-
-
 def run_dir_of(out: Path, protocol: str, group: str, method: str, seed: int) -> Path:
     return Path(out) / protocol / group / method / f"seed{seed}"
-
-
-def _diff(a: Any, b: Any, prefix: str = "") -> str | None:
-    """The first key path where ``a`` and ``b`` differ."""
-    if isinstance(a, dict) and isinstance(b, dict):
-        for k in sorted(set(a) | set(b), key=str):
-            if k not in a or k not in b:
-                return f"{prefix}{k}"
-            d = _diff(a[k], b[k], f"{prefix}{k}.")
-            if d:
-                return d
-        return None
-    return None if a == b else prefix.rstrip(".") or "(root)"
-
-
-def _comparable(cfg: dict[str, Any]) -> dict[str, Any]:
-    return {k: v for k, v in cfg.items() if k not in _LOCATION_KEYS}
-
-
-# -- the run folder (shared with metaworld_suite/run.py) --------------------------------------------------------
-def check_saved_config(run_dir: Path, cfg: dict[str, Any], differs: Callable[[dict, dict], str | None] = _diff) -> None:
-    """An existing ``config.yaml`` in ``run_dir`` must hold ``cfg`` (location keys aside), else BenchError naming
-    the first key that differs (``differs(saved, cfg)``, by default the full key path)."""
-    cfg_path = run_dir / CONFIG
-    if not cfg_path.exists():
-        return
-    if {p.name for p in run_dir.iterdir()} <= {CONFIG, "run.log"}:
-        return  # a config that never trained or evaluated (e.g. a run that failed early) does not block a retry
-    try:
-        saved = yaml.safe_load(cfg_path.read_text()) or {}
-    except yaml.YAMLError:
-        raise BenchError("unreadable config.yaml in an existing run folder", cfg_path) from None
-    here = json.loads(json.dumps(_comparable(cfg)))
-    diff = differs(_comparable(saved), here)
-    if diff:
-        raise BenchError(
-            f"this run folder holds a different config ({diff!r} differs); use another --out or delete the "
-            "folder to start over",
-            cfg_path,
-            diff,
-        )
-
-
-def complete_metrics(run_dir: Path) -> dict[str, Any] | None:
-    """The metrics of a finished run (``metrics.json`` with ``"complete": true``), else None."""
-    metrics_path = run_dir / METRICS
-    if not metrics_path.exists():
-        return None
-    try:
-        metrics = json.loads(metrics_path.read_text())
-    except json.JSONDecodeError:
-        return None
-    return metrics if metrics.get("complete") else None
-
-
-def write_config(run_dir: Path, cfg: dict[str, Any], method_file: Path) -> None:
-    """``config.yaml``, the first file of a run folder: the resolved config under a line naming the command."""
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / CONFIG).write_text(
-        f"# Resolved config of `{provenance.command_line()}` (method file {method_file.name}).\n"
-        + yaml.safe_dump(cfg, sort_keys=False)
-    )
-
-
-def write_metrics(run_dir: Path, metrics: dict[str, Any]) -> Path:
-    """``metrics.json``, the last file of a run folder (written atomically: its presence marks the run done)."""
-    tmp = run_dir / (METRICS + ".tmp")
-    tmp.write_text(json.dumps(metrics, indent=1) + "\n")
-    os.replace(tmp, run_dir / METRICS)
-    return run_dir / METRICS
 
 
 def parse_eval_cells(text: str, test: list[Cell], grid: Grid, file: Path) -> list[Cell]:
@@ -169,81 +89,6 @@ def load_demos(
 
 
 # -- policies -------------------------------------------------------------------------------------------------
-def build_hpt(model: dict[str, Any], dims: tuple[dict, dict, dict], file: Path | None = None, sharing=None):
-    """An HPT policy (:func:`modp_bench.policies.build_policy_model`)."""
-    from .policies import build_policy_model
-
-    return build_policy_model("hpt", model, dims, sharing, file)
-
-
-_HPT_RENAMES = (("norm_1.", "ln1."), ("norm_2.", "ln2."), ("mlp.fc1.", "fc1."), ("mlp.fc2.", "fc2."))
-
-
-def trunk_state_from(ckpt: dict[str, Any]) -> tuple[dict[str, torch.Tensor], list[str]]:
-    """The trunk weights of a checkpoint in our key names, and the keys that had no counterpart.
-
-    Accepts our own training checkpoints, a bare state dict of our :class:`~modp_bench.models.trunk.Trunk`, and
-    the official HPT format (liruiw/HPT ``trunk.pth``: ``trunk.blocks.<i>.{norm_1, attn, norm_2, mlp.fc1,
-    mlp.fc2}``; also a full policy state dict with a ``trunk.trunk.`` prefix). HPT's ``attn.bias_k/bias_v``
-    and ``pre_transformer_layer`` have no counterpart here and are skipped (reported).
-    """
-    from .train import CHECKPOINT_FORMAT
-
-    if ckpt.get("format") == CHECKPOINT_FORMAT:
-        sd = ckpt["model"]
-    else:
-        sd = ckpt.get("state_dict", ckpt.get("model", ckpt))
-    if not isinstance(sd, dict):
-        return {}, []
-    out: dict[str, torch.Tensor] = {}
-    skipped: list[str] = []
-    for key, value in sd.items():
-        if not isinstance(value, torch.Tensor):
-            continue
-        k = str(key)
-        while k.startswith("trunk."):
-            k = k[len("trunk.") :]
-        if not (k.startswith("blocks.") or k.startswith("ln_f.")):
-            if str(key).startswith("trunk."):
-                skipped.append(str(key))
-            continue
-        for old, new in _HPT_RENAMES:
-            k = k.replace(old, new)
-        if k.endswith(("attn.bias_k", "attn.bias_v")):
-            skipped.append(str(key))
-            continue
-        out[k] = value
-    return out, skipped
-
-
-def load_pretrained_trunk(policy: torch.nn.Module, path: Path, console: Console) -> None:
-    """``--init PATH``: copy a pretrained trunk into ``policy.trunk`` (``torch.load(weights_only=True)``)."""
-    from .train import load_checkpoint
-
-    state, skipped = trunk_state_from(load_checkpoint(path))
-    own = policy.trunk.state_dict()
-    if not state:
-        raise BenchError("no trunk weights found (expected HPT 'trunk.blocks.*' or a modp-bench checkpoint)", path)
-    for k, v in own.items():
-        if k.startswith("ln_f.") and k not in state:
-            continue  # HPT has no final norm: keep ours
-        if k not in state:
-            raise BenchError(f"pretrained trunk lacks {k!r} (fewer blocks than model.n_blocks?)", path, "--init")
-        if tuple(state[k].shape) != tuple(v.shape):
-            raise BenchError(
-                f"{k}: shape {tuple(state[k].shape)} != model's {tuple(v.shape)} (choose the matching size, e.g. "
-                "--set model_size=small for HPT-Small)",
-                path,
-                "--init",
-            )
-    extra = sorted(set(state) - set(own))
-    if extra:
-        raise BenchError(f"pretrained trunk has more blocks than the model (e.g. {extra[0]!r})", path, "--init")
-    policy.trunk.load_state_dict({k: state.get(k, v) for k, v in own.items()})
-    note = f", skipped {len(skipped)} tensors without a counterpart ({skipped[0]}, ...)" if skipped else ""
-    console.print(f"--init: loaded {len(own)} trunk tensors from {path}{note}")
-
-
 def policy_actor_factory(
     policy: torch.nn.Module,
     normalizers: Normalizers,
@@ -318,13 +163,7 @@ def run_cmd(
             interface.agent_key(a), interface.env_key(e)  # an agent family or env the interface lacks: BenchError
     eval_cells = parse_eval_cells(ev.cells, list(split.test), grid, method_file)
     dev = resolve_device(device)
-    if init is not None:
-        if not Path(init).exists():
-            raise BenchError("file not found", init, "--init")
-        from .train import load_checkpoint
-
-        if not trunk_state_from(load_checkpoint(init))[0]:  # read before anything is written
-            raise BenchError("no trunk weights found (expected HPT 'trunk.blocks.*' or a modp-bench checkpoint)", init)
+    check_init(init)
     demos = Path(demos) if demos is not None else DEFAULT_DEMOS
     out = Path(out) if out is not None else DEFAULT_RUNS
 
@@ -348,7 +187,7 @@ def run_cmd(
     if "train" in cfg:
         cfg["train"]["seed"] = int(seed)
     run_dir = run_dir_of(out, protocol, group, method, seed)
-    done = _check_run_dir(run_dir, cfg, console)
+    done = check_run_dir(run_dir, cfg, console)
     if done is not None:
         return done
     if cfg["policy"] != "expert":
@@ -412,18 +251,6 @@ def run_cmd(
     return metrics
 
 
-def _check_run_dir(run_dir: Path, cfg: dict[str, Any], console: Console) -> dict[str, Any] | None:
-    """A complete run with this config -> its metrics (skipped); a different config -> BenchError."""
-    check_saved_config(run_dir, cfg)
-    metrics = complete_metrics(run_dir)
-    if metrics is not None:
-        from .evaluate import results_table
-
-        console.print(results_table(f"{cfg['method']} (already complete)", metrics.get("cells", {})))
-        console.print(f"already complete: {run_dir} (skipped; delete the folder to rerun)")
-    return metrics
-
-
 def _train_policy(
     cfg: dict[str, Any],
     method_file: Path,
@@ -438,102 +265,14 @@ def _train_policy(
     base_args: dict[str, Any],
     interface: Any = None,
 ) -> tuple[torch.nn.Module, Normalizers, dict[str, Any]]:
-    from .data.dataset import ChunkDataset
-    from .train import TrainConfig, train
-
-    train_cfg = TrainConfig.from_dict(cfg["train"], str(method_file))
+    """The split's training cells through :func:`modp_bench.pipeline.train_policy`, on the base run where the
+    method names one."""
     episodes = load_demos(demos, training_cells(cfg, split), grid, base_args["grid_path"], interface)
-    base = None
-    normalizers = None
-    if cfg["policy"] == "modp":
-        base, normalizers = _modp_base(cfg, demos, out, console, progress, base_args)
-    horizon = int(cfg["model"]["horizon"])
-    from .sections import DataConfig, typed_section
-
-    val_episodes = typed_section(DataConfig, cfg.get("data"), method_file, "data").val_episodes
-    dataset = ChunkDataset(episodes, horizon, val_episodes, normalizers, interface)
-    dims = dataset.dims()
-    sharing = dataset.sharing()
-    policy = build_policy(cfg, dims, base, method_file, console, sharing)
-    n_params = sum(p.numel() for p in policy.parameters())
-    per_cell = dataset.per_cell(train_cfg.batch_size, train_cfg.batch_per_cell)
-    console.print(
-        f"{len(dataset.cells)} training cells, {sum(dataset.n_samples().values())} samples, "
-        f"{n_params / 1e6:.2f}M parameters, {train_cfg.steps} steps x {per_cell} samples/cell on {dev}"
-    )
-    extra = checkpoint_extra(cfg, dims, sharing)
-    res = train(policy, dataset, train_cfg, run_dir, device=dev, extra_state=extra, progress=progress, console=console)
-    return policy, dataset.normalizers, train_summary(res, console)
+    base = _base_run(cfg, demos, out, console, progress, base_args) if cfg.get("base_method") else None
+    return train_policy(cfg, method_file, episodes, base, run_dir, dev, console, progress, interface)
 
 
-def build_policy(
-    cfg: dict[str, Any],
-    dims: tuple[dict, dict, dict],
-    base: torch.nn.Module | None,
-    method_file: Path,
-    console: Console,
-    sharing: dict | None = None,
-) -> torch.nn.Module:
-    """The policy to train, built right after seeding every RNG with ``cfg["seed"]``: a registered policy
-    (:mod:`modp_bench.policies`; HPT with ``--init``'s pretrained trunk) or MoDP on π_base ``base``.
-    ``--freeze-trunk`` fixes the trunk's weights; inside MoDP those of π_base's trunk (the paper's "finetune"
-    column; the masks still follow Eq. 12). Grid and MetaWorld runs."""
-    from .policies import build_policy_model
-    from .train import seed_everything
-
-    seed_everything(int(cfg["seed"]))
-    if cfg["policy"] != "modp":
-        policy = build_policy_model(cfg["policy"], cfg["model"], dims, sharing, method_file)
-        if cfg["init"] is not None:
-            if cfg["policy"] != "hpt":
-                raise BenchError(f"--init loads an HPT trunk; policy {cfg['policy']!r} has none", None, "--init")
-            load_pretrained_trunk(policy, Path(cfg["init"]), console)
-        trunk = getattr(policy, "trunk", None)
-    else:
-        policy = _modp_from_base(base, cfg, method_file)
-        trunk = policy.base.trunk
-    if cfg["freeze_trunk"]:
-        if trunk is None:
-            raise BenchError(f"policy {cfg['policy']!r} has no trunk to freeze", None, "--freeze-trunk")
-        for p in trunk.parameters():
-            p.requires_grad_(False)
-    return policy
-
-
-def checkpoint_extra(cfg: dict[str, Any], dims: tuple[dict, dict, dict], sharing: dict | None = None) -> dict[str, Any]:
-    """What a checkpoint keeps besides the weights so that :func:`load_hpt_run` can rebuild the policy."""
-    extra = {"model": dict(cfg["model"]), "dims": [dict(d) for d in dims], "policy": cfg["policy"]}
-    if sharing is not None:
-        extra["sharing"] = sharing
-    return extra
-
-
-def train_summary(res: Any, console: Console) -> dict[str, Any]:
-    """The part of :func:`modp_bench.train.train`'s result that metrics.json reports (resumption announced)."""
-    if res.resumed_from:
-        console.print(f"resumed from step {res.resumed_from}")
-    return {
-        "train_s": res.train_s,
-        "samples_per_s": res.samples_per_s,
-        "final": res.final,
-        "resumed_from": res.resumed_from,
-    }
-
-
-def load_hpt_run(run_dir: Path, device: torch.device) -> tuple[torch.nn.Module, Normalizers]:
-    """Rebuild a trained HPT policy and its normalisers from a run folder's checkpoint."""
-    from .train import CHECKPOINT, load_checkpoint
-
-    ckpt = load_checkpoint(run_dir / CHECKPOINT, device)
-    extra = ckpt.get("extra") or {}
-    if extra.get("policy") != "hpt":
-        raise BenchError(f"not an HPT checkpoint (policy {extra.get('policy')!r})", run_dir / CHECKPOINT)
-    policy = build_hpt(extra["model"], tuple(extra["dims"]), run_dir / CHECKPOINT, extra.get("sharing"))
-    policy.load_state_dict(ckpt["model"])
-    return policy.to(device).eval(), Normalizers.from_state_dict(ckpt["normalizers"])
-
-
-def _modp_base(
+def _base_run(
     cfg: dict[str, Any],
     demos: Path,
     out: Path,
@@ -541,16 +280,15 @@ def _modp_base(
     progress: bool,
     base_args: dict[str, Any],
 ) -> tuple[torch.nn.Module, Normalizers]:
-    """π_base for MoDP: the HPT run of the same protocol / group / seed (run first if not complete).
+    """π_base: the ``base_method`` run of the same protocol / group / seed (run first if not complete).
 
     The base run gets the same ``--steps``, ``--init``, ``--freeze-trunk`` and the ``--set`` overrides that are
     not MoDP's own (``modp.*``), so ``modp-bench run --method hpt`` with those options finds it complete."""
-    base_method = str(cfg.get("base_method", "hpt"))
-    base_dir = run_dir_of(out, cfg["protocol"], cfg["group"], base_method, int(cfg["seed"]))
-    if not (base_dir / METRICS).exists():
-        console.print(f"MoDP needs its HPT base run: running {base_method} first ({base_dir})")
+    base_dir = run_dir_of(out, cfg["protocol"], cfg["group"], str(cfg["base_method"]), int(cfg["seed"]))
+
+    def run_missing() -> None:
         run_cmd(
-            method=base_method,
+            method=str(cfg["base_method"]),
             group=cfg["group"],
             protocol=cfg["protocol"],
             seed=int(cfg["seed"]),
@@ -568,16 +306,8 @@ def _modp_base(
             console=console,
             progress=progress,
         )
-    return load_hpt_run(base_dir, torch.device(cfg["device"]))
 
-
-def _modp_from_base(base: torch.nn.Module, cfg: dict[str, Any], method_file: Path) -> torch.nn.Module:
-    """``MoDPPolicy.from_base(base, cfg["modp"], source)`` (docs/architecture.md, "Policies")."""
-    try:
-        from .models.modp import MoDPPolicy
-    except ImportError as exc:
-        raise BenchError(f"MoDP is not available in this checkout ({exc})", None, "--method") from None
-    return MoDPPolicy.from_base(base, cfg.get("modp") or {}, source=str(method_file))
+    return base_run(cfg, base_dir, run_missing, console)
 
 
 def _prototype_diagnostics(policy: torch.nn.Module, record: list) -> dict[str, Any]:
@@ -626,64 +356,3 @@ def _metrics(
         "train_steps": train_steps,
         **metrics_tail(cells, averages(cells), train_info, eval_s, env_steps),
     }
-
-
-def metrics_tail(
-    cells: dict[str, dict[str, Any]],
-    avg: tuple[float, float],
-    train_info: dict[str, Any],
-    eval_s: float,
-    env_steps: float,
-    **timing_extra: Any,
-) -> dict[str, Any]:
-    """The keys that close every metrics.json, grid and MetaWorld (docs/architecture.md, "Run folders"): the cells
-    without their wall times, the averages ``avg`` (success_once, success_at_end), the last logged training
-    losses, ``timing`` (``timing_extra`` after the evaluation speed), provenance and ``"complete": true``."""
-    once, end = avg
-    return {
-        "cells": {k: {kk: vv for kk, vv in v.items() if kk not in ("wall_s", "sim_s")} for k, v in cells.items()},
-        "avg_success_once": once,
-        "avg_success_at_end": end,
-        "final_losses": {k: v for k, v in train_info["final"].items() if k != "lr"},
-        "timing": {
-            "train_s": round(float(train_info["train_s"]), 2),
-            "eval_s": round(float(eval_s), 2),
-            "samples_per_s": round(float(train_info["samples_per_s"]), 1),
-            "eval_env_steps_per_s": round(env_steps / eval_s, 1) if eval_s > 0 else 0.0,
-            **sim_rate(cells, env_steps, eval_s),
-            **timing_extra,
-            "resumed_from_step": train_info["resumed_from"],
-            "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
-        },
-        "provenance": provenance.collect(),
-        "complete": True,
-    }
-
-
-def sim_rate(cells: dict[str, dict[str, Any]], env_steps: float, eval_s: float) -> dict[str, float]:
-    """The simulator's own step rate in this evaluation (steps / seconds inside ``env.reset`` and ``env.step``)
-    and the evaluation's rate as a fraction of it (the rest: env construction, the policy, the interface);
-    empty where the cells carry no ``sim_s``."""
-    sim_s = sum(float(c.get("sim_s", 0.0)) for c in cells.values())
-    if sim_s <= 0 or eval_s <= 0:
-        return {}
-    return {
-        "eval_sim_steps_per_s": round(env_steps / sim_s, 1),
-        "eval_rate_vs_sim": round(sim_s / eval_s, 3),
-    }
-
-
-def done_line(
-    train_info: dict[str, Any], eval_s: float, metrics_path: Path, timing: dict[str, Any] | None = None
-) -> str:
-    """The last line a run prints (with ``timing``, the evaluation rate beside the simulator's own)."""
-    rate = ""
-    if timing and timing.get("eval_sim_steps_per_s"):
-        rate = (
-            f" ({timing['eval_env_steps_per_s']:.0f} env steps/s, {100 * timing['eval_rate_vs_sim']:.0f}% of the "
-            f"simulator's {timing['eval_sim_steps_per_s']:.0f} in the same run)"
-        )
-    return (
-        f"train {train_info['train_s']:.0f} s ({train_info['samples_per_s']:.0f} samples/s), eval {eval_s:.0f} s"
-        f"{rate}; wrote {metrics_path}"
-    )

@@ -144,3 +144,29 @@ def test_a_user_method_runs_end_to_end_through_the_cli(tiny, user_methods: Path)
     rep = run_cli("report", "--runs", str(tiny["out"]), "--out", str(tiny["out"] / "report"))
     assert rep.returncode == 0, rep.stderr[-3000:]
     assert "throwaway" in (tiny["out"] / "report" / "leaderboard.md").read_text()
+
+
+@pytest.mark.metaworld
+def test_a_user_method_runs_on_metaworld(user_methods: Path, tmp_path: Path) -> None:
+    demos, runs = tmp_path / "mw_demos", tmp_path / "mw_runs"
+    task = "door-open-v3"
+    r = run_cli("collect", "--suite", "metaworld", "--tasks", task, "--episodes", "2", "--out", str(demos))
+    assert r.returncode == 0, r.stderr[-3000:]
+    r = run_cli(
+        "run", "--suite", "metaworld", "--method", "throwaway", "--tasks", task, "--demos", str(demos),
+        "--out", str(runs), "--episodes", "1", "--steps", "2", "--set", "eval.max_steps=20",
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr[-3000:]
+    m = json.loads((runs / "scratch" / "throwaway" / "seed0" / "metrics.json").read_text())
+    assert m["suite"] == "metaworld" and m["method"] == "throwaway" and m["cells"][task]["episodes"] == 1
+
+
+@pytest.mark.sim
+def test_bench_train_times_a_user_method(user_methods: Path, tmp_path: Path) -> None:
+    bad = run_cli("bench", "train", "--methods", "throwaway,nosuch", "--steps", "1", "--out", str(tmp_path / "b0"))
+    assert bad.returncode == 2 and "nosuch" in bad.stderr and "Traceback" not in bad.stderr
+    assert not (tmp_path / "b0").exists()
+    r = run_cli("bench", "train", "--methods", "throwaway", "--steps", "1", "--out", str(tmp_path / "b1"))
+    assert r.returncode == 0, r.stderr[-3000:]
+    rows = [line for line in (tmp_path / "b1" / "bench_train.md").read_text().splitlines() if line.startswith("| ")]
+    assert [row.split(" | ")[0] for row in rows[1:]] == ["| throwaway"]

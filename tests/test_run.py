@@ -107,7 +107,7 @@ def test_modp_fine_tunes_fewer_steps_than_its_base_unless_steps_is_given() -> No
 
 # -- the run folder and the resumable evaluation file (no simulator) ----------------------------------------------
 def test_run_folder_config_check_and_completion(tmp_path: Path) -> None:
-    from modp_bench.run import check_saved_config, complete_metrics, write_config, write_metrics
+    from modp_bench.pipeline import check_saved_config, complete_metrics, write_config, write_metrics
 
     cfg = {"method": "hpt", "train": {"steps": 6, "lr": 1e-3}, "demos": "data/demos", "device": "cpu"}
     check_saved_config(tmp_path, cfg)  # an empty folder accepts any config
@@ -119,9 +119,9 @@ def test_run_folder_config_check_and_completion(tmp_path: Path) -> None:
     with pytest.raises(BenchError, match="different config") as exc:
         check_saved_config(tmp_path, {**cfg, "train": {"steps": 7, "lr": 1e-3}})
     assert exc.value.field == "train.steps" and exc.value.file == str(tmp_path / "config.yaml")
-    with pytest.raises(BenchError) as exc:  # another comparison: the first top-level key that differs
-        check_saved_config(tmp_path, {**cfg, "train": {"steps": 7}}, lambda a, b: "train" if a != b else None)
-    assert exc.value.field == "train"
+    with pytest.raises(BenchError) as exc:  # a key on one side only
+        check_saved_config(tmp_path, {**cfg, "train": {"steps": 6}})
+    assert exc.value.field == "train.lr"
 
     assert complete_metrics(tmp_path) is None
     write_metrics(tmp_path, {"complete": False})
@@ -263,7 +263,7 @@ def test_init_loads_an_official_format_trunk_and_rejects_a_mismatch(tmp_path: Pa
     from rich.console import Console
 
     from modp_bench.models.hpt import HPTPolicy, ModelConfig
-    from modp_bench.run import load_pretrained_trunk
+    from modp_bench.pipeline import load_pretrained_trunk
 
     dims = ({"a4": 31}, {"e4": 10}, {"a4": 7})
     torch.manual_seed(1)

@@ -1,7 +1,8 @@
 """``modp-bench bench``: micro-benchmarks (not tests).
 
-``train`` (:mod:`.train`): optimiser steps/s and CPU time per sample of hpt, modp and mlp at their recipes (and
-hpt, mlp under the per-agent interface) on synthetic batches shaped like the grid; writes
+``train`` (:mod:`.train`): optimiser steps/s and CPU time per sample of methods at their recipes (by default hpt,
+modp and mlp, and hpt, mlp under the per-agent interface; ``--methods`` for others) on synthetic batches shaped
+like the grid; writes
 ``results/bench_train.md``. ``modp`` (:mod:`.modp`): MoDP's routing costs. ``routing`` (:mod:`.routing`): a
 trained MoDP run evaluated with its top-k routing and with the exact mixture.
 """
@@ -20,6 +21,7 @@ def bench_cmd(
     run: Path | None = None,
     episodes: int = 30,
     grid_path: Path | None = None,
+    methods: str | None = None,
 ) -> None:
     if what == "routing":
         from .routing import bench_routing
@@ -31,9 +33,9 @@ def bench_cmd(
     if steps <= 0:
         raise BenchError("must be positive", None, "--steps")
     if what == "train":
-        from .train import bench_train
+        from .train import DEFAULT_METHODS, bench_train
 
-        bench_train(steps, Path(out))
+        bench_train(steps, Path(out), methods=methods or DEFAULT_METHODS)
     elif what == "modp":
         from .modp import bench_modp
 

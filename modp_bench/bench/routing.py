@@ -73,7 +73,8 @@ def load_modp_run(run_dir: Path, device: torch.device | str = "cpu") -> dict[str
     """
     from ..data.normalize import Normalizers
     from ..models.modp import MoDPConfig, MoDPPolicy
-    from ..run import CONFIG, METRICS, build_hpt
+    from ..pipeline import CONFIG, METRICS
+    from ..policies import build_policy_model
     from ..train import CHECKPOINT, CHECKPOINT_FORMAT, load_checkpoint
 
     run_dir = Path(run_dir)
@@ -130,7 +131,7 @@ def load_modp_run(run_dir: Path, device: torch.device | str = "cpu") -> dict[str
     if int(ckpt.get("step", -1)) < steps:
         raise BenchError(f"checkpoint at step {ckpt.get('step')} of {steps}", ckpt_path, "step")
     try:
-        base = build_hpt(extra["model"], tuple(extra["dims"]), ckpt_path, extra.get("sharing"))
+        base = build_policy_model("hpt", extra["model"], tuple(extra["dims"]), extra.get("sharing"), ckpt_path)
         policy = MoDPPolicy.from_base(base, modp_cfg)
         policy.load_state_dict(ckpt["model"])
         normalizers = Normalizers.from_state_dict(ckpt["normalizers"])
@@ -239,7 +240,7 @@ def bench_routing(
     from ..evaluate import PolicyActor, evaluate
     from ..grid.config import DEFAULT_GRID, cell_key, load_grid
     from ..interface import get_interface
-    from ..run import resolve_device
+    from ..pipeline import resolve_device
 
     console = console or Console()
     if episodes <= 0:

@@ -1,5 +1,6 @@
-"""``modp-bench bench train``: optimiser steps/s and CPU time per sample of hpt, modp and mlp at their recipes
-(and hpt, mlp under the per-agent interface) on synthetic batches shaped like the grid."""
+"""``modp-bench bench train``: optimiser steps/s and CPU time per sample of methods at their recipes (by default
+hpt, modp and mlp, and hpt, mlp under the per-agent interface; ``--methods`` names any, plugins included) on
+synthetic batches shaped like the grid."""
 
 from __future__ import annotations
 
@@ -85,20 +86,43 @@ def _time_steps(policy: torch.nn.Module, batches: list[dict], steps: int, device
     return (time.perf_counter() - t0) / steps, (time.process_time() - c0) / steps
 
 
-def bench_train(steps: int, out: Path, console: Console | None = None) -> Path:
-    """Time ``steps`` optimiser steps (after 2 warm-up steps) of hpt, modp and mlp at their recipes and of hpt
-    and mlp under the per-agent interface too, on synthetic batches of the real dims; write
-    ``out/bench_train.md``."""
+#: The default comparison: (method, interface or None for the method file's own).
+DEFAULT_METHODS = "hpt,modp,mlp,hpt@per-agent,mlp@per-agent"
+
+
+def parse_methods(text: str) -> list[tuple[str, dict, Path]]:
+    """``NAME[@INTERFACE],...`` -> (name, resolved config, method file) each, every name and interface checked
+    before anything is timed."""
+    from ..methods import check_config, resolve_method
+
+    out = []
+    for item in [t.strip() for t in str(text).split(",") if t.strip()]:
+        method, _, interface = item.partition("@")
+        cfg, path = resolve_method(method, "quick", overrides={"interface": interface} if interface else {})
+        if cfg["policy"] == "expert":
+            raise BenchError("the scripted experts do not train", path, "--methods")
+        check_config(cfg, path)
+        out.append((method, cfg, path))
+    if not out:
+        raise BenchError("no methods given", None, "--methods")
+    return out
+
+
+def bench_train(steps: int, out: Path, console: Console | None = None, methods: str = DEFAULT_METHODS) -> Path:
+    """Time ``steps`` optimiser steps (after 2 warm-up steps) of each of ``methods`` at its recipe on synthetic
+    batches of the real dims; write ``out/bench_train.md``."""
     from ..data.dataset import to_device
     from ..grid.config import load_grid
     from ..interface import get_interface
-    from ..methods import resolve_method
-    from ..models.modp import MoDPPolicy
+    from ..pipeline import build_policy
     from ..policies import build_policy_model
     from ..splits import load_split, split_path
 
     console = console or Console()
     grid = load_grid()
+    todo = parse_methods(methods)
+    for _, cfg, path in todo:
+        get_interface(str(cfg["interface"]), grid, str(path))
     try:
         cells = list(load_split(split_path("splits", "canonical", "cross-domain"), grid).train)
     except BenchError:
@@ -108,10 +132,7 @@ def bench_train(steps: int, out: Path, console: Console | None = None) -> Path:
     device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
     rows = []
     dims_cache: dict[str, tuple] = {}
-    for method, interface_name in (("hpt", None), ("modp", None), ("mlp", None), ("hpt", "per-agent"),
-                                   ("mlp", "per-agent")):  # fmt: skip
-        overrides = {"interface": interface_name} if interface_name else {}
-        cfg, _ = resolve_method(method, "quick", overrides=overrides)
+    for method, cfg, path in todo:
         iface = get_interface(cfg["interface"], grid)
         if cfg["interface"] not in dims_cache:
             dims_cache[cfg["interface"]] = _interface_dims(grid, cells, iface)
@@ -121,11 +142,20 @@ def bench_train(steps: int, out: Path, console: Console | None = None) -> Path:
         horizon = int(cfg["model"]["horizon"])
         gen = torch.Generator().manual_seed(0)
         batches = to_device(_synthetic_batches(cells, dims, per_cell, horizon, gen), device)
-        torch.manual_seed(0)
-        policy_name = "hpt" if cfg["policy"] == "modp" else cfg["policy"]
-        policy = build_policy_model(policy_name, cfg["model"], dims, sharing).to(device)
-        if cfg["policy"] == "modp":
-            policy = MoDPPolicy.from_base(policy, cfg["modp"]).to(device)
+        base = None
+        if cfg.get("base_method"):  # an untrained policy of the base method's shape
+            from ..methods import resolve_method
+
+            base_cfg, base_file = resolve_method(
+                str(cfg["base_method"]), "quick", overrides={"interface": cfg["interface"]}
+            )
+            torch.manual_seed(0)
+            base = build_policy_model(base_cfg["policy"], base_cfg["model"], dims, sharing, base_file)
+        policy = build_policy(
+            {**cfg, "seed": 0, "init": None, "freeze_trunk": False}, dims, base, path, console, sharing
+        )
+        policy = policy.to(device)
+        if hasattr(policy, "prepare"):
             policy.prepare(_Batches(batches))
         wall, cpu = _time_steps(policy, batches, steps, device)
         n = per_cell * len(cells)
@@ -143,7 +173,8 @@ def bench_train(steps: int, out: Path, console: Console | None = None) -> Path:
         "split, each method's samples per cell per step (`train.batch_per_cell`), the real per-cell dims under "
         f"each interface; {steps} timed AdamW steps after 2 warm-up steps, on {device.type.upper()} ({threads} "
         f"torch CPU thread(s); load average {load:.1f} at the start: the machine may be shared). MoDP is built on "
-        "an untrained HPT of the same shape and runs its mask initialisation first (not timed).",
+        "an untrained HPT of the same shape and runs its mask initialisation first (not timed). "
+        f"Command: `modp-bench bench train --steps {steps} --methods {methods}`.",
         "",
         "| " + " | ".join(header) + " |",
         "|---|---|---:|---:|---:|---:|",

@@ -24,7 +24,7 @@ from .tasks import MT21, PAPER_AVERAGE, PAPER_COLUMNS, V3_TO_PAPER, paper_value
 DEFAULT_RUNS = Path("results/metaworld/runs")  # under the current folder (docs/architecture.md)
 DEFAULT_OUT = Path("results/metaworld")
 MODES = ("finetune", "scratch")
-METHOD_LABEL = {"hpt": "HPT", "modp": "MoDP"}
+METHOD_LABEL = {"hpt": "HPT", "modp": "MoDP", "mlp": "MLP"}
 # Fig. 3's colours: MoDP red, HPT green.
 METHOD_COLOR = {"hpt": "tab:green", "modp": "tab:red"}
 
@@ -386,17 +386,18 @@ def load_loss_curves(run_dir: Path):
 
 
 def _step_offset(run: dict, runs: list[dict]) -> int:
-    """Steps a run's policy was trained before its own log starts: MoDP continues from its HPT π_base, so its
-    curve is drawn after the base run's steps (the x axis counts every optimiser step the weights have seen)."""
+    """Steps a run's policy was trained before its own log starts: a method with a ``base_method`` (MoDP on its
+    HPT π_base) continues from it, so its curve is drawn after the base run's steps (the x axis counts every
+    optimiser step the weights have seen)."""
     import yaml
 
     try:
         cfg = yaml.safe_load((Path(run["_dir"]) / "config.yaml").read_text()) or {}
     except (OSError, ValueError):
         return 0
-    if cfg.get("policy") != "modp":
+    base = cfg.get("base_method")
+    if not base:
         return 0
-    base = str(cfg.get("base_method", "hpt"))
     for r in runs:
         if r["method"] == base and r["mode"] == run["mode"] and r["seed"] == run["seed"]:
             return int(r.get("train_steps") or 0)

@@ -1,14 +1,15 @@
 """``modp-bench run --suite metaworld``: one multi-task policy over the selected MetaWorld tasks (paper Table 1).
 
-The policy is the method's own (``baselines/<method>.yaml``: HPTPolicy, or MoDPPolicy on an HPT π_base) with
-state observations, agent key ``"sawyer"`` (the one robot) and env key = the task name, so there is one agent
+The MetaWorld suite's adapter over :mod:`modp_bench.pipeline`: its tasks, env and evaluation. The policy is the
+method's own (``baselines/<method>.yaml``: any registered policy, or MoDP on an HPT π_base) with state
+observations, agent key ``"sawyer"`` (the one robot) and env key = the task name, so there is one agent
 stem and one head, and one env stem per task. MoDP's agent prototypes therefore see a single embodiment while
 its env prototypes are shared over the tasks (docs/metaworld.md, "What plays agent and environment").
 
-Training is :func:`modp_bench.train.train` on a :class:`~modp_bench.data.dataset.ChunkDataset` over the cells
-``("sawyer", task)``, with about 10% of each task's demonstrations held out for the validation loss logged in
-``train_log.csv`` (Fig. 3). Evaluation is :func:`modp_bench.metaworld_suite.env.evaluate_task`: 30 seeded episodes
-per task, success at any step.
+Training is :func:`modp_bench.pipeline.train_policy` over the cells ``("sawyer", task)``, with about 10% of
+each task's demonstrations held out for the validation loss logged in ``train_log.csv`` (Fig. 3). Evaluation is
+:func:`modp_bench.metaworld_suite.env.evaluate_task` driving :class:`modp_bench.evaluate.PolicyActor`: 30
+seeded episodes per task, success at any step.
 
 Modes: ``scratch`` (default) trains everything from random initialisation; ``finetune`` (``--init PATH``, with
 ``--freeze-trunk`` for the paper's setting) starts the trunk from a pretrained HPT trunk read from a local file.
@@ -29,16 +30,17 @@ import yaml
 from rich.console import Console
 
 from ..errors import BenchError
-from ..run import (
+from ..methods import check_config, resolve_method
+from ..pipeline import (
     CONFIG,
     METRICS,
-    build_policy,
-    check_saved_config,
-    checkpoint_extra,
-    complete_metrics,
+    base_run,
+    check_init,
+    check_run_dir,
     done_line,
     metrics_tail,
-    train_summary,
+    resolve_device,
+    train_policy,
     write_config,
     write_metrics,
 )
@@ -63,28 +65,6 @@ def run_dir_of(out: Path, mode: str, method: str, seed: int) -> Path:
     return Path(out) / mode / method / f"seed{seed}"
 
 
-class TaskActor:
-    """A trained policy on one task for :func:`evaluate_task`: batched, normalised observations in, the first
-    action of the predicted chunk out (HPT executes the first action), de-normalised to the env's units."""
-
-    def __init__(self, policy: torch.nn.Module, normalizers, task: str, device: torch.device) -> None:
-        try:
-            normalizers.check(AGENT_ID, task)
-        except KeyError as exc:
-            raise BenchError(str(exc.args[0]), None, f"task {task}") from None
-        self.policy, self.task, self.device = policy.eval(), task, device
-        self.na = normalizers.agent_obs[AGENT_ID]
-        self.ne = normalizers.env_obs[task]
-        self.nact = normalizers.actions[AGENT_ID]
-
-    @torch.inference_mode()
-    def __call__(self, agent_obs, env_obs):
-        a = self.na.normalize(torch.from_numpy(agent_obs).to(self.device))
-        e = self.ne.normalize(torch.from_numpy(env_obs).to(self.device))
-        chunk = self.policy(a, e, AGENT_ID, self.task)
-        return self.nact.denormalize(chunk[:, 0].float().cpu()).numpy()
-
-
 def _resolve(
     method: str,
     profile: str,
@@ -92,14 +72,13 @@ def _resolve(
     episodes: int | None,
     overrides: dict[str, str] | None,
 ) -> tuple[dict[str, Any], Path]:
-    from ..methods import resolve_method
-
     user = dict(overrides or {})
     max_steps_text = user.pop("eval.max_steps", None)
     merged = {**MW_OVERRIDES.get(profile, {}), **user}
     if steps is not None:
         merged.pop("train.steps", None)
     cfg, path = resolve_method(method, profile, steps, episodes, merged)
+    check_config(cfg, path)  # every section, before anything is written or trained
     max_steps = MAX_STEPS
     if max_steps_text is not None:
         try:
@@ -115,32 +94,14 @@ def _resolve(
         "stop_at_success": True,
         "max_steps": max_steps,
     }
-    if cfg.get("policy") not in ("hpt", "modp"):
+    if cfg.get("policy") == "expert":
         raise BenchError(
-            f"method {method!r} (policy {cfg.get('policy')!r}) cannot run on MetaWorld: use hpt, modp or a "
-            "variant of them",
+            "the scripted experts are the grid's; MetaWorld's scripted policies give its demonstrations "
+            "(modp-bench collect --suite metaworld)",
             path,
             "--method",
         )
     return cfg, path
-
-
-def _top_level_diff(saved: dict[str, Any], here: dict[str, Any]) -> str | None:
-    """The first top-level key whose value differs (a key missing on one side counts as None)."""
-    keys = sorted(k for k in set(here) | set(saved) if here.get(k) != saved.get(k))
-    return keys[0] if keys else None
-
-
-def _check_run_dir(run_dir: Path, cfg: dict[str, Any], console: Console) -> dict[str, Any] | None:
-    """A complete run with this config -> its metrics; another config in the folder -> BenchError."""
-    check_saved_config(run_dir, cfg, _top_level_diff)
-    metrics = complete_metrics(run_dir)
-    if metrics is not None:
-        console.print(
-            f"already complete: {run_dir} (average success {metrics.get('avg_success_once', 0):.2f}; "
-            "delete the folder to rerun)"
-        )
-    return metrics
 
 
 def _load_episodes(demos: Path, tasks: list[str]) -> dict[tuple[str, str], list]:
@@ -180,16 +141,13 @@ def run_metaworld(
 
     Grid-only options of ``modp-bench run`` (``--group``, ``--protocol``, ``--splits``, ``--grid``) are ignored.
     """
-    from ..run import resolve_device
-
     console = console or Console()
     names = parse_tasks(tasks)
     if seed < 0:
         raise BenchError("must be non-negative", None, "--seed")
     if freeze_trunk and init is None:
         raise BenchError("--freeze-trunk needs a pretrained trunk: give --init PATH", None, "--freeze-trunk")
-    if init is not None and not Path(init).is_file():
-        raise BenchError("file not found", init, "--init")
+    check_init(init)
     cfg, method_file = _resolve(method, profile, steps, episodes, overrides)
     dev = resolve_device(device)
     check_installed(names)
@@ -214,13 +172,13 @@ def run_metaworld(
     )
     cfg["train"]["seed"] = int(seed)
     run_dir = run_dir_of(out, mode, method, seed)
-    done = _check_run_dir(run_dir, cfg, console)
+    done = check_run_dir(run_dir, cfg, console)
     if done is not None:
         return done
 
-    base = None  # (HPT policy, its normalisers) for MoDP
-    if cfg["policy"] == "modp":
-        base = _modp_base(cfg, out, demos, steps, episodes, init, freeze_trunk, overrides, device, console, progress)
+    base = None
+    if cfg.get("base_method"):
+        base = _base_run(cfg, out, demos, steps, episodes, init, freeze_trunk, overrides, device, console, progress)
 
     write_config(run_dir, cfg, method_file)
     console.print(f"[bold]{method}[/] MetaWorld {mode}, {len(names)} task(s), seed {seed}: {run_dir}")
@@ -233,17 +191,14 @@ def run_metaworld(
     return metrics
 
 
-def _modp_base(cfg, out, demos, steps, episodes, init, freeze_trunk, overrides, device, console, progress):
-    """π_base for MoDP and its normalisers: the HPT run of the same mode and seed (run first when missing), as on
-    the grid."""
-    from ..run import load_hpt_run
+def _base_run(cfg, out, demos, steps, episodes, init, freeze_trunk, overrides, device, console, progress):
+    """π_base and its normalisers: the ``base_method`` run of the same mode and seed (run first when missing),
+    as on the grid."""
+    base_dir = run_dir_of(out, cfg["mode"], str(cfg["base_method"]), int(cfg["seed"]))
 
-    base_method = str(cfg.get("base_method", "hpt"))
-    base_dir = run_dir_of(out, cfg["mode"], base_method, int(cfg["seed"]))
-    if not (base_dir / METRICS).exists():
-        console.print(f"MoDP needs its HPT base run: running {base_method} first ({base_dir})")
+    def run_missing() -> None:
         run_metaworld(
-            method=base_method,
+            method=str(cfg["base_method"]),
             seed=int(cfg["seed"]),
             profile=cfg["profile"],
             steps=steps,
@@ -258,49 +213,33 @@ def _modp_base(cfg, out, demos, steps, episodes, init, freeze_trunk, overrides, 
             console=console,
             progress=progress,
         )
+
+    base = base_run(cfg, base_dir, run_missing, console)
     base_cfg = yaml.safe_load((base_dir / CONFIG).read_text()) or {}
     if base_cfg.get("tasks") != cfg["tasks"]:
         raise BenchError(
-            f"the HPT base run was trained on other tasks ({len(base_cfg.get('tasks') or [])}); use the same --tasks",
+            f"the base run was trained on other tasks ({len(base_cfg.get('tasks') or [])}); use the same --tasks",
             base_dir / CONFIG,
             "tasks",
         )
-    return load_hpt_run(base_dir, torch.device(cfg["device"]))
+    return base
 
 
 def _train(cfg, method_file, episodes_by_cell, base, run_dir, dev, console, progress):
-    from ..data.dataset import ChunkDataset
-    from ..train import TrainConfig, train
-
-    train_cfg = TrainConfig.from_dict(cfg["train"], str(method_file))
-    horizon = int(cfg["model"]["horizon"])
-    base_norm = base[1] if base is not None else None
-    dataset = ChunkDataset(episodes_by_cell, horizon, int(cfg["data"]["val_episodes"]), base_norm)
-    dims = dataset.dims()
-    policy = build_policy(cfg, dims, base[0] if base is not None else None, method_file, console)
-    n_params = sum(p.numel() for p in policy.parameters())
-    n_val = sum(len(v) for v in dataset.val_episodes.values())
-    console.print(
-        f"{len(dataset.cells)} tasks, {sum(dataset.n_samples().values())} training samples "
-        f"({n_val} episodes held out for validation), {n_params / 1e6:.2f}M parameters, {train_cfg.steps} steps x "
-        f"{dataset.per_cell(train_cfg.batch_size)} samples/task on {dev}"
-    )
-    extra = checkpoint_extra(cfg, dims)
     if not (run_dir / "checkpoint.pt").exists():
         (run_dir / VAL_ACTION_LOG).unlink(missing_ok=True)
-    res = train(
-        policy,
-        dataset,
-        train_cfg,
+    return train_policy(
+        cfg,
+        method_file,
+        episodes_by_cell,
+        base,
         run_dir,
-        device=dev,
-        extra_state=extra,
-        progress=progress,
-        console=console,
-        description=f"train {cfg['method']}",
-        on_log=ValActionLog(policy, dataset, dev, run_dir / VAL_ACTION_LOG),
+        dev,
+        console,
+        progress,
+        unit="tasks",
+        make_on_log=lambda policy, dataset: ValActionLog(policy, dataset, dev, run_dir / VAL_ACTION_LOG),
     )
-    return policy, dataset.normalizers, train_summary(res, console)
 
 
 class ValActionLog:
@@ -364,7 +303,7 @@ def _evaluate(policy, normalizers, tasks, ev, run_dir, dev, console, progress):
             job = bar.add_task("eval", total=max_steps, name=t)
             summary = evaluate_task(
                 t,
-                TaskActor(policy, normalizers, t, dev),
+                _actor(policy, normalizers, t, dev),
                 episodes,
                 max_steps=max_steps,
                 on_step=lambda s, job=job: bar.update(job, completed=s + 1),
@@ -377,6 +316,16 @@ def _evaluate(policy, normalizers, tasks, ev, run_dir, dev, console, progress):
             save_partial(partial, settings, done)
     eval_s = float(sum(c.get("wall_s", 0.0) for c in cells.values()))
     return cells, eval_s
+
+
+def _actor(policy: torch.nn.Module, normalizers, task: str, device: torch.device):
+    """The policy on one task, as :func:`evaluate_task` calls it: raw observation batches in, actions out."""
+    from ..evaluate import PolicyActor
+
+    try:
+        return PolicyActor(policy, normalizers, AGENT_ID, task, device).act_arrays
+    except KeyError as exc:
+        raise BenchError(str(exc.args[0]), None, f"task {task}") from None
 
 
 def _metrics(cfg, cells, train_info, eval_s) -> dict[str, Any]:
