@@ -8,6 +8,8 @@ A method file (docs/training.md, "Method files")::
     plugin: my_policy.py     # optional: a Python file beside this YAML that registers its policy (docs/plugins.md)
     interface: shared        # observation / action interface (modp_bench/interface.py): per-agent | shared
     extends: hpt             # optional: deep-merge this file over another method's file (own model_sizes replace)
+    base_method: hpt         # optional: the finished run this method builds on (MoDP's pi_base)
+    steps_of: modp           # optional: train.steps = that method's steps plus its base_method's (equal compute)
     train_on_test: false     # oracle: add the held-out cells to the training cells
     model_size: default      # a key of model_sizes
     model_sizes: {default: {...ModelConfig fields...}, small: {...}}
@@ -42,7 +44,7 @@ BASELINES_DIR = REPO_ROOT / "baselines"
 #: Policies with their own code path in ``run`` besides the registry of :mod:`modp_bench.policies`.
 SPECIAL_POLICIES = ("modp", "expert")
 #: Keys of a method file that are not part of the resolved config.
-_META = ("profiles", "model_sizes", "extends", "description")
+_META = ("profiles", "model_sizes", "extends", "description", "steps_of")
 
 
 def method_dirs(baselines: Path | None = None) -> list[Path]:
@@ -209,7 +211,27 @@ def resolve_method(
         cfg.setdefault("eval", {})["episodes"] = int(episodes)
     for key, text in overrides.items():
         set_key(cfg, key, text, path)
+    if raw.get("steps_of"):
+        cfg.setdefault("train", {})["steps"] = _total_steps(str(raw["steps_of"]), profile, steps, overrides, path)
     return cfg, path
+
+
+def _total_steps(name: str, profile: str, steps: int | None, overrides: dict[str, str], file: Path) -> int:
+    """``steps_of: NAME``: the optimiser steps NAME's weights see under the same options, its own plus its
+    ``base_method``'s (MoDP: π_base + fine-tuning), so an equal-compute control follows any profile, suite or
+    ``--steps`` (docs/method.md, "Equal compute")."""
+    total, seen = 0, {name}
+    cfg, _ = resolve_method(name, profile, steps, None, overrides)
+    while True:
+        total += int((cfg.get("train") or {}).get("steps", 0))
+        base = cfg.get("base_method")
+        if not base:
+            return total
+        if base in seen:
+            raise BenchError(f"base_method cycle through {base!r}", file, "steps_of")
+        seen.add(str(base))
+        mine = {k: v for k, v in overrides.items() if not k.startswith(f"{cfg.get('policy')}.")}
+        cfg, _ = resolve_method(str(base), profile, steps, None, mine)
 
 
 def check_config(cfg: dict[str, Any], file: Path | str) -> EvalConfig:

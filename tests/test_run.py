@@ -105,6 +105,19 @@ def test_modp_fine_tunes_fewer_steps_than_its_base_unless_steps_is_given() -> No
         assert resolve_method(method, "quick", steps=9)[0]["train"]["steps"] == 9, method
 
 
+def test_the_equal_compute_row_trains_modp_s_total_steps_under_any_options() -> None:
+    """hpt-equal-steps (steps_of: modp) = modp's fine-tuning steps + its pi_base's, whatever sets them."""
+    total = {
+        args: sum(resolve_method(m, *args)[0]["train"]["steps"] for m in ("hpt", "modp"))
+        for args in (("quick",), ("paper",), ("quick", 9))
+    }
+    assert total[("quick",)] == 3500 and total[("quick", 9)] == 18
+    for args, want in total.items():
+        cfg = resolve_method("hpt-equal-steps", *args)[0]
+        assert cfg["train"]["steps"] == want and cfg["policy"] == "hpt" and "steps_of" not in cfg, args
+    assert resolve_method("hpt-equal-steps", "quick", overrides={"train.steps": "5"})[0]["train"]["steps"] == 10
+
+
 # -- the run folder and the resumable evaluation file (no simulator) ----------------------------------------------
 def test_run_folder_config_check_and_completion(tmp_path: Path) -> None:
     from modp_bench.pipeline import check_saved_config, complete_metrics, write_config, write_metrics

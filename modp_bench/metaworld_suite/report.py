@@ -24,7 +24,7 @@ from .tasks import MT21, PAPER_AVERAGE, PAPER_COLUMNS, V3_TO_PAPER, paper_value
 DEFAULT_RUNS = Path("results/metaworld/runs")  # under the current folder (docs/architecture.md)
 DEFAULT_OUT = Path("results/metaworld")
 MODES = ("finetune", "scratch")
-METHOD_LABEL = {"hpt": "HPT", "modp": "MoDP", "mlp": "MLP"}
+METHOD_LABEL = {"hpt": "HPT", "modp": "MoDP", "mlp": "MLP", "hpt-equal-steps": "HPT at MoDP's total steps"}
 # Fig. 3's colours: MoDP red, HPT green.
 METHOD_COLOR = {"hpt": "tab:green", "modp": "tab:red"}
 
@@ -239,14 +239,22 @@ def write_markdown(table: dict, path: Path, footer: str) -> None:
                 f"paper: {a['paper_note']}."
             )
     steps = {(c["method"], c["mode"]): {r["total_steps"] for r in c["runs"]} for c in cols if c["runs"]}
+    on_base = {(c["method"], c["mode"]) for c in cols if any(r["total_steps"] > r["train_steps"] for r in c["runs"])}
     for (method, mode), total in steps.items():
         hpt = steps.get(("hpt", mode))
-        if method != "hpt" and hpt and total != hpt:
-            lines.append(
-                f"- **Unequal training:** {_label(method, mode)} weights saw {'/'.join(map(str, sorted(total)))} "
-                f"optimiser steps (its own plus its HPT π_base's), HPT {mode} {'/'.join(map(str, sorted(hpt)))}; "
-                "compare at equal steps before attributing a gap to the method (docs/metaworld.md)."
-            )
+        if (method, mode) not in on_base or not hpt or total == hpt:
+            continue
+        peers = [_label(m, md) for (m, md), t in steps.items() if md == mode and t == total and (m, md) not in on_base]
+        advice = (
+            f"{', '.join(peers)} trained as many steps in one schedule: compare with it"
+            if peers
+            else "the equal-compute control is `modp-bench run --suite metaworld --method hpt-equal-steps`"
+        )
+        lines.append(
+            f"- **Unequal training:** {_label(method, mode)} weights saw {'/'.join(map(str, sorted(total)))} "
+            f"optimiser steps (its own plus its base run's), HPT {mode} {'/'.join(map(str, sorted(hpt)))}; "
+            f"{advice} (docs/metaworld.md)."
+        )
     not_run = [_label(c["method"], c["mode"]) for c in cols if not c["runs"]]
     if not_run:
         lines.append(
