@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import typer
+from typer.core import TyperCommand, TyperGroup
 
 from .errors import BenchError
 from .runtime import configure
@@ -19,7 +20,29 @@ from .seeds import DEFAULT_RUN_SEEDS
 
 configure()
 
+FLAG = ""  # metavar of on/off flags: typer would show "<bool>", as if the flag took a value
+
+
+class _FlagHelp:
+    """``--help`` shown as the flag it is (typer gives click's help option the ``<bool>`` metavar)."""
+
+    def get_help_option(self, ctx: Any) -> Any:
+        option = super().get_help_option(ctx)  # type: ignore[misc]
+        if option is not None:
+            option.metavar = FLAG
+        return option
+
+
+class _Command(_FlagHelp, TyperCommand):
+    pass
+
+
+class _Group(_FlagHelp, TyperGroup):
+    pass
+
+
 app = typer.Typer(
+    cls=_Group,
     add_completion=False,
     no_args_is_help=True,
     pretty_exceptions_enable=False,
@@ -43,13 +66,12 @@ def _user_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
 
 def command(*args: Any, **kwargs: Any) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
     def deco(fn: Callable[..., Any]) -> Callable[..., Any]:
-        return app.command(*args, **kwargs)(_user_errors(fn))
+        return app.command(*args, cls=_Command, **kwargs)(_user_errors(fn))
 
     return deco
 
 
 GRID_OPT = typer.Option(None, "--grid", help="Grid YAML (default: the packaged 5x5 grid).")
-FLAG = ""  # metavar of on/off flags: typer would show "<bool>", as if the flag took a value
 
 
 @command()

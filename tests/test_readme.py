@@ -40,3 +40,17 @@ def test_readme_lists_every_command_and_every_option_has_help():
         for p in cmd.params:
             if p.param_type_name == "option" and p.name != "help":
                 assert (p.help or "").strip(), f"`modp-bench {name} {p.opts[0]}` has no help text"
+
+
+def test_help_shows_flags_as_flags():
+    """No option, --help included, is shown as taking a value it does not take (typer's `<bool>`)."""
+    import typer.main
+    from typer.testing import CliRunner
+
+    from modp_bench.cli import app
+
+    names = [[], *([n] for n in typer.main.get_command(app).commands)]
+    for name in names:
+        r = CliRunner().invoke(app, [*name, "--help"], env={"COLUMNS": "200"})
+        assert r.exit_code == 0 and "--help" in r.output, (name, r.output)
+        assert "<bool>" not in r.output, (name, r.output)
