@@ -1,7 +1,7 @@
-"""The run pipeline both suites share (docs/architecture.md, "Run folders"): the run folder (resolved
-``config.yaml`` first, the saved-config check, completion, ``metrics.json`` last), building a registered policy
+"""The run pipeline both suites share (docs/architecture.md, "Run folders"): building a registered policy
 (:mod:`modp_bench.policies`; MoDP on its base run; ``--init``'s pretrained trunk), training it on a dataset of
-cells, loading a finished run back, and the keys that close every metrics.json.
+cells, loading a finished run back, and the keys that close every metrics.json. The run folder itself is
+:mod:`modp_bench.run_folder`.
 
 A suite is an adapter over this module: the grid (:mod:`modp_bench.run`: splits, ManiSkill cells, the lockstep
 harness) and MetaWorld (:mod:`modp_bench.metaworld_suite.run`: tasks, its env). Each gives the episodes of its
@@ -10,25 +10,18 @@ cells, runs its base run when one is missing, evaluates, and writes the head of 
 
 from __future__ import annotations
 
-import json
-import os
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import torch
-import yaml
 from rich.console import Console
 
 from . import provenance
 from .data.normalize import Normalizers
 from .errors import BenchError
-
-CONFIG = "config.yaml"
-METRICS = "metrics.json"
-#: Config entries that locate inputs but do not change the run (moving the demos folder is fine).
-_LOCATION_KEYS = ("demos", "device")
+from .run_folder import complete_metrics
 
 
 def resolve_device(device: str) -> torch.device:
@@ -42,88 +35,6 @@ def resolve_device(device: str) -> torch.device:
             raise BenchError("CUDA is not available in this torch build / on this machine", None, "--device")
         return torch.device(d)
     raise BenchError(f"unknown device {device!r} (known: auto, cpu, cuda)", None, "--device")
-
-
-def _diff(a: Any, b: Any, prefix: str = "") -> str | None:
-    """The first key path where ``a`` and ``b`` differ."""
-    if isinstance(a, dict) and isinstance(b, dict):
-        for k in sorted(set(a) | set(b), key=str):
-            if k not in a or k not in b:
-                return f"{prefix}{k}"
-            d = _diff(a[k], b[k], f"{prefix}{k}.")
-            if d:
-                return d
-        return None
-    return None if a == b else prefix.rstrip(".") or "(root)"
-
-
-def _comparable(cfg: dict[str, Any]) -> dict[str, Any]:
-    return {k: v for k, v in cfg.items() if k not in _LOCATION_KEYS}
-
-
-def check_saved_config(run_dir: Path, cfg: dict[str, Any]) -> None:
-    """An existing ``config.yaml`` in ``run_dir`` must hold ``cfg`` (location keys aside), else BenchError naming
-    the first key path that differs."""
-    cfg_path = run_dir / CONFIG
-    if not cfg_path.exists():
-        return
-    if {p.name for p in run_dir.iterdir()} <= {CONFIG, "run.log"}:
-        return  # a config that never trained or evaluated (e.g. a run that failed early) does not block a retry
-    try:
-        saved = yaml.safe_load(cfg_path.read_text()) or {}
-    except yaml.YAMLError:
-        raise BenchError("unreadable config.yaml in an existing run folder", cfg_path) from None
-    here = json.loads(json.dumps(_comparable(cfg)))
-    diff = _diff(_comparable(saved), here)
-    if diff:
-        raise BenchError(
-            f"this run folder holds a different config ({diff!r} differs); use another --out or delete the "
-            "folder to start over",
-            cfg_path,
-            diff,
-        )
-
-
-def complete_metrics(run_dir: Path) -> dict[str, Any] | None:
-    """The metrics of a finished run (``metrics.json`` with ``"complete": true``), else None."""
-    metrics_path = run_dir / METRICS
-    if not metrics_path.exists():
-        return None
-    try:
-        metrics = json.loads(metrics_path.read_text())
-    except json.JSONDecodeError:
-        return None
-    return metrics if metrics.get("complete") else None
-
-
-def write_config(run_dir: Path, cfg: dict[str, Any], method_file: Path) -> None:
-    """``config.yaml``, the first file of a run folder: the resolved config under a line naming the command."""
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / CONFIG).write_text(
-        f"# Resolved config of `{provenance.command_line()}` (method file {method_file.name}).\n"
-        + yaml.safe_dump(cfg, sort_keys=False)
-    )
-
-
-def write_metrics(run_dir: Path, metrics: dict[str, Any]) -> Path:
-    """``metrics.json``, the last file of a run folder (written atomically: its presence marks the run done)."""
-    tmp = run_dir / (METRICS + ".tmp")
-    tmp.write_text(json.dumps(metrics, indent=1) + "\n")
-    os.replace(tmp, run_dir / METRICS)
-    return run_dir / METRICS
-
-
-def check_run_dir(run_dir: Path, cfg: dict[str, Any], console: Console) -> dict[str, Any] | None:
-    """A complete run with this config -> its metrics (announced and skipped); a different config ->
-    BenchError; otherwise None (train, or resume)."""
-    check_saved_config(run_dir, cfg)
-    metrics = complete_metrics(run_dir)
-    if metrics is not None:
-        console.print(
-            f"already complete: {run_dir} (average success {metrics.get('avg_success_once', 0):.2f}; skipped, "
-            "delete the folder to rerun)"
-        )
-    return metrics
 
 
 _HPT_RENAMES = (("norm_1.", "ln1."), ("norm_2.", "ln2."), ("mlp.fc1.", "fc1."), ("mlp.fc2.", "fc2."))

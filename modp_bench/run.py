@@ -21,18 +21,8 @@ from .data.normalize import Normalizers
 from .errors import BenchError
 from .grid.config import Grid, cell_key, load_grid
 from .methods import check_config, resolve_method
-from .pipeline import (
-    METRICS,
-    base_run,
-    check_init,
-    check_run_dir,
-    done_line,
-    metrics_tail,
-    resolve_device,
-    train_policy,
-    write_config,
-    write_metrics,
-)
+from .pipeline import base_run, check_init, done_line, metrics_tail, resolve_device, train_policy
+from .run_folder import METRICS, check_run_dir, write_config, write_metrics
 
 Cell = tuple[str, str]
 DEFAULT_RUNS = Path("results/runs")

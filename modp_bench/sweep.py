@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import BenchError
+from .run_folder import METRICS, complete_metrics
 
 STATUS_STYLE = {
     "queued": "dim",
@@ -87,20 +88,6 @@ def run_argv(spec: RunSpec, python: str | None = None) -> list[str]:
     for key, value in spec.overrides:
         argv += ["--set", f"{key}={value}"]
     return argv
-
-
-def read_metrics(run_dir: Path) -> dict | None:
-    try:
-        m = json.loads((run_dir / "metrics.json").read_text())
-    except (OSError, json.JSONDecodeError):
-        return None
-    return m if isinstance(m, dict) else None
-
-
-def is_complete(run_dir: Path) -> bool:
-    """A run is complete when its metrics.json exists, parses and says ``complete: true``."""
-    m = read_metrics(run_dir)
-    return m is not None and m.get("complete") is True
 
 
 def execute(
@@ -316,9 +303,9 @@ def plan(
             for method in order:
                 spec = RunSpec(protocol, group, method, seed, profile, episodes, out, tuple(overrides.items()))
                 job = Job(spec, argv_builder(spec))
-                if is_complete(spec.run_dir):
+                if complete_metrics(spec.run_dir) is not None:
                     job.status = "skipped"
-                    m = read_metrics(spec.run_dir) or {}
+                    m = complete_metrics(spec.run_dir) or {}
                     eps = {c.get("episodes") for c in (m.get("cells") or {}).values() if isinstance(c, dict)}
                     diffs = []
                     if m.get("profile") not in (None, profile):
@@ -488,8 +475,8 @@ def _finish(job: Job, result: dict | BaseException) -> None:
         job.spec.log_path.write_text(result["tail"])  # a Ray node without the shared filesystem
     if job.rc != 0:
         job.status, job.message = "failed", f"exit status {job.rc}"
-    elif not is_complete(job.spec.run_dir):
-        job.status, job.message = "failed", f"exited 0 but {job.spec.run_dir / 'metrics.json'} is not complete"
+    elif complete_metrics(job.spec.run_dir) is None:
+        job.status, job.message = "failed", f"exited 0 but {job.spec.run_dir / METRICS} is not complete"
     else:
         job.status = "done"
 

@@ -10,12 +10,12 @@ per-run table of docs/training.md ("The published canonical sweep").
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections import defaultdict
 from pathlib import Path
 
 from modp_bench.provenance import collect, markdown_footer
+from modp_bench.run_folder import METRICS, complete_metrics
 
 GROUPS = ("in-domain", "cross-agent", "cross-env", "cross-domain")
 METHODS = ("hpt", "hpt-equal-steps", "modp", "mlp", "oracle", "expert")
@@ -23,9 +23,9 @@ METHODS = ("hpt", "hpt-equal-steps", "modp", "mlp", "oracle", "expert")
 
 def rows(runs: Path, protocol: str) -> list[dict]:
     out = []
-    for path in sorted((runs / protocol).glob("*/*/seed*/metrics.json")):
-        m = json.loads(path.read_text())
-        if not m.get("complete"):
+    for path in sorted((runs / protocol).glob(f"*/*/seed*/{METRICS}")):
+        m = complete_metrics(path.parent)
+        if m is None:
             continue
         t = m.get("timing", {})
         out.append(

@@ -120,7 +120,7 @@ def test_the_equal_compute_row_trains_modp_s_total_steps_under_any_options() -> 
 
 # -- the run folder and the resumable evaluation file (no simulator) ----------------------------------------------
 def test_run_folder_config_check_and_completion(tmp_path: Path) -> None:
-    from modp_bench.pipeline import check_saved_config, complete_metrics, write_config, write_metrics
+    from modp_bench.run_folder import check_saved_config, complete_metrics, write_config, write_metrics
 
     cfg = {"method": "hpt", "train": {"steps": 6, "lr": 1e-3}, "demos": "data/demos", "device": "cpu"}
     check_saved_config(tmp_path, cfg)  # an empty folder accepts any config

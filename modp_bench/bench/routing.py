@@ -73,8 +73,8 @@ def load_modp_run(run_dir: Path, device: torch.device | str = "cpu") -> dict[str
     """
     from ..data.normalize import Normalizers
     from ..models.modp import MoDPConfig, MoDPPolicy
-    from ..pipeline import CONFIG, METRICS
     from ..policies import build_policy_model
+    from ..run_folder import CONFIG, METRICS
     from ..train import CHECKPOINT, CHECKPOINT_FORMAT, load_checkpoint
 
     run_dir = Path(run_dir)

@@ -19,6 +19,7 @@ import math
 from pathlib import Path
 
 from ..errors import BenchError
+from ..run_folder import CONFIG, METRICS
 from .tasks import MT21, PAPER_AVERAGE, PAPER_COLUMNS, V3_TO_PAPER, paper_value
 
 DEFAULT_RUNS = Path("results/metaworld/runs")  # under the current folder (docs/architecture.md)
@@ -40,7 +41,7 @@ def find_runs(runs: Path) -> list[dict]:
             "no MetaWorld runs folder: run `modp-bench run --suite metaworld --method hpt` first", runs, "--runs"
         )
     found = []
-    for path in sorted(runs.glob("*/*/seed*/metrics.json")):
+    for path in sorted(runs.glob(f"*/*/seed*/{METRICS}")):
         try:
             m = json.loads(path.read_text())
         except (OSError, json.JSONDecodeError) as exc:
@@ -360,7 +361,7 @@ def _policy_of(run_dir: Path) -> str | None:
     import yaml
 
     try:
-        return (yaml.safe_load((Path(run_dir) / "config.yaml").read_text()) or {}).get("policy")
+        return (yaml.safe_load((Path(run_dir) / CONFIG).read_text()) or {}).get("policy")
     except (OSError, ValueError):
         return None
 
@@ -400,7 +401,7 @@ def _step_offset(run: dict, runs: list[dict]) -> int:
     import yaml
 
     try:
-        cfg = yaml.safe_load((Path(run["_dir"]) / "config.yaml").read_text()) or {}
+        cfg = yaml.safe_load((Path(run["_dir"]) / CONFIG).read_text()) or {}
     except (OSError, ValueError):
         return 0
     base = cfg.get("base_method")

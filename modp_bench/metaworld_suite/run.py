@@ -31,19 +31,8 @@ from rich.console import Console
 
 from ..errors import BenchError
 from ..methods import check_config, resolve_method
-from ..pipeline import (
-    CONFIG,
-    METRICS,
-    base_run,
-    check_init,
-    check_run_dir,
-    done_line,
-    metrics_tail,
-    resolve_device,
-    train_policy,
-    write_config,
-    write_metrics,
-)
+from ..pipeline import base_run, check_init, done_line, metrics_tail, resolve_device, train_policy
+from ..run_folder import CONFIG, METRICS, check_run_dir, write_config, write_metrics
 from .collect import DEFAULT_OUT as DEFAULT_DEMOS
 from .collect import load_task_episodes
 from .env import AGENT_ID, MAX_STEPS, evaluate_task

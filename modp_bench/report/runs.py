@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import BenchError
+from ..run_folder import METRICS
 
 DEFAULT_RUNS = Path("results/runs")
 DEFAULT_OUT = Path("results")
@@ -37,7 +38,7 @@ class RunRecord:
 
     @property
     def metrics_path(self) -> Path:
-        return self.path / "metrics.json"
+        return self.path / METRICS
 
     @property
     def cohort(self) -> tuple[str, str, str]:

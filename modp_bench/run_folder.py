@@ -1,0 +1,100 @@
+"""A run folder (docs/architecture.md, "Run folders"): ``config.yaml`` (the resolved config) written first,
+``metrics.json`` (``"complete": true``) written last and atomically; a folder holding another config is never
+overwritten. Used by both suites' ``run``, ``sweep``, ``report``, the benchmarks and scripts/run_costs.py."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import yaml
+from rich.console import Console
+
+from . import provenance
+from .errors import BenchError
+
+CONFIG = "config.yaml"
+METRICS = "metrics.json"
+#: Config entries that locate inputs but do not change the run (moving the demos folder is fine).
+_LOCATION_KEYS = ("demos", "device")
+
+
+def _diff(a: Any, b: Any, prefix: str = "") -> str | None:
+    """The first key path where ``a`` and ``b`` differ."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        for k in sorted(set(a) | set(b), key=str):
+            if k not in a or k not in b:
+                return f"{prefix}{k}"
+            d = _diff(a[k], b[k], f"{prefix}{k}.")
+            if d:
+                return d
+        return None
+    return None if a == b else prefix.rstrip(".") or "(root)"
+
+
+def _comparable(cfg: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in cfg.items() if k not in _LOCATION_KEYS}
+
+
+def check_saved_config(run_dir: Path, cfg: dict[str, Any]) -> None:
+    """An existing ``config.yaml`` in ``run_dir`` must hold ``cfg`` (location keys aside), else BenchError naming
+    the first key path that differs."""
+    cfg_path = run_dir / CONFIG
+    if not cfg_path.exists():
+        return
+    if {p.name for p in run_dir.iterdir()} <= {CONFIG, "run.log"}:
+        return  # a config that never trained or evaluated (e.g. a run that failed early) does not block a retry
+    try:
+        saved = yaml.safe_load(cfg_path.read_text()) or {}
+    except yaml.YAMLError:
+        raise BenchError("unreadable config.yaml in an existing run folder", cfg_path) from None
+    here = json.loads(json.dumps(_comparable(cfg)))
+    diff = _diff(_comparable(saved), here)
+    if diff:
+        raise BenchError(
+            f"this run folder holds a different config ({diff!r} differs); use another --out or delete the "
+            "folder to start over",
+            cfg_path,
+            diff,
+        )
+
+
+def complete_metrics(run_dir: Path) -> dict[str, Any] | None:
+    """The metrics of a finished run (``metrics.json`` that parses and says ``"complete": true``), else None."""
+    try:
+        metrics = json.loads((run_dir / METRICS).read_text())
+    except (OSError, ValueError):
+        return None
+    return metrics if isinstance(metrics, dict) and metrics.get("complete") is True else None
+
+
+def write_config(run_dir: Path, cfg: dict[str, Any], method_file: Path) -> None:
+    """``config.yaml``, the first file of a run folder: the resolved config under a line naming the command."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / CONFIG).write_text(
+        f"# Resolved config of `{provenance.command_line()}` (method file {method_file.name}).\n"
+        + yaml.safe_dump(cfg, sort_keys=False)
+    )
+
+
+def write_metrics(run_dir: Path, metrics: dict[str, Any]) -> Path:
+    """``metrics.json``, the last file of a run folder (written atomically: its presence marks the run done)."""
+    tmp = run_dir / (METRICS + ".tmp")
+    tmp.write_text(json.dumps(metrics, indent=1) + "\n")
+    os.replace(tmp, run_dir / METRICS)
+    return run_dir / METRICS
+
+
+def check_run_dir(run_dir: Path, cfg: dict[str, Any], console: Console) -> dict[str, Any] | None:
+    """A complete run with this config -> its metrics (announced and skipped); a different config ->
+    BenchError; otherwise None (train, or resume)."""
+    check_saved_config(run_dir, cfg)
+    metrics = complete_metrics(run_dir)
+    if metrics is not None:
+        console.print(
+            f"already complete: {run_dir} (average success {metrics.get('avg_success_once', 0):.2f}; skipped, "
+            "delete the folder to rerun)"
+        )
+    return metrics
