@@ -139,3 +139,35 @@ def test_typed_eval_and_data_sections(tmp_path: Path, override: str, field: str)
     r = CliRunner().invoke(app, ["run", "--method", "mlp", "--set", override, "--out", str(out)])
     assert r.exit_code == 2 and f"{field}:" in " ".join(r.output.split()), r.output
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("argv", "folder"),
+    [
+        (["report"], "results/runs"),
+        (["report", "--suite", "metaworld"], "results/metaworld/runs"),
+        (["run", "--method", "hpt"], "splits/canonical/cross-domain.yaml"),
+        (["run", "--suite", "metaworld", "--method", "hpt", "--tasks", "door-open-v3"], "data/metaworld"),
+    ],
+)
+def test_default_folders_resolve_under_the_current_folder(tmp_path: Path, monkeypatch, argv, folder) -> None:
+    """One rule for every default path, both suites (docs/architecture.md, "Default paths"): the current folder,
+    never the installed tree; the error names the folder as the user would type it, and nothing is written."""
+    monkeypatch.chdir(tmp_path)
+    r = CliRunner().invoke(app, argv)
+    out = " ".join(r.output.split())
+    assert r.exit_code == 2 and out.startswith(f"error: {folder}:"), r.output
+    assert "Traceback" not in r.output and not any(tmp_path.iterdir())
+
+
+def test_a_checkpoint_that_holds_code_is_refused_in_one_line(tmp_path: Path) -> None:
+    """--init with a pickle that would run code on load: one line, and never the advice to load it unsafely."""
+    import torch
+
+    path = tmp_path / "code.pth"
+    torch.save({"trunk.blocks.0.attn": shutil.rmtree}, path)
+    out_dir = tmp_path / "out"
+    r = CliRunner().invoke(app, ["run", "--method", "hpt", "--init", str(path), "--out", str(out_dir)])
+    out = " ".join(r.output.split())
+    assert r.exit_code == 2 and "not a plain-tensor checkpoint" in out and "weights_only" not in out, r.output
+    assert len(r.output.strip().splitlines()) <= 3 and not out_dir.exists()
