@@ -35,12 +35,13 @@ import yaml
 
 from .errors import BenchError
 from .grid.config import load_yaml
-from .runtime import REPO_ROOT
 
 if TYPE_CHECKING:
     from .sections import EvalConfig
 
-BASELINES_DIR = REPO_ROOT / "baselines"
+#: The packaged method files: modp_bench/baselines, a link to the top-level baselines/ in a checkout (where this
+#: resolves to it) and a copy in an installed wheel.
+BASELINES_DIR = (Path(__file__).parent / "baselines").resolve()
 #: Policies with their own code path in ``run`` besides the registry of :mod:`modp_bench.policies`.
 SPECIAL_POLICIES = ("modp", "expert")
 #: Keys of a method file that are not part of the resolved config.

@@ -52,3 +52,47 @@ def test_no_import_cycles() -> None:
     for m in sorted(graph):
         if m not in state:
             visit(m, [m])
+
+
+def test_an_installed_wheel_finds_the_method_files(tmp_path: Path) -> None:
+    """baselines/ is editable at the repository's top level and packaged as modp_bench/baselines in a wheel."""
+    import shutil
+    import subprocess
+    import sys
+    import zipfile
+
+    repo = ROOT.parent
+    assert (ROOT / "baselines").resolve() == (repo / "baselines").resolve()
+    src = tmp_path / "src"  # a copy, so that the build leaves nothing in the checkout
+    skip = shutil.ignore_patterns("__pycache__", "*.egg-info")
+    shutil.copytree(ROOT, src / "modp_bench", symlinks=True, ignore=skip)
+    shutil.copytree(repo / "baselines", src / "baselines", ignore=skip)
+    for name in ("pyproject.toml", "README.md"):
+        shutil.copy(repo / name, src / name)
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            str(src),
+            "--no-deps",
+            "--no-build-isolation",
+            "-q",
+            "-w",
+            str(tmp_path),
+        ],
+        check=True,
+        capture_output=True,
+    )
+    (wheel,) = tmp_path.glob("modp_bench-*.whl")
+    site = tmp_path / "site"
+    zipfile.ZipFile(wheel).extractall(site)
+    shipped = {p.name for p in (site / "modp_bench" / "baselines").glob("*.yaml")}
+    assert shipped == {p.name for p in (repo / "baselines").glob("*.yaml")} and "hpt.yaml" in shipped
+    code = "import modp_bench.methods as m; print(m.resolve_method('modp', 'quick')[1])"
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, env={"PYTHONPATH": str(site)}, capture_output=True, text=True
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert Path(out.stdout.strip()) == site / "modp_bench" / "baselines" / "modp.yaml"
