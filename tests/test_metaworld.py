@@ -45,6 +45,19 @@ def test_paper_averages_match_the_transcribed_rows():
         assert abs(mean - printed) <= 0.005 + 1e-9, (j, mean, printed)
 
 
+def test_the_metaworld_recipe_does_not_follow_the_grid_s():
+    """Table 1's recipe (docs/metaworld.md, "Recipe") whatever the grid's method files say: 8 samples per task
+    per step, lr 1e-3, HPT width 128 with 8 heads, 2000 steps; MoDP the same plus its own section."""
+    from modp_bench.metaworld_suite.run import _resolve
+
+    for method in ("hpt", "modp"):
+        cfg = _resolve(method, "quick", None, None, None)[0]
+        train, model = cfg["train"], cfg["model"]
+        assert (train["batch_size"], train["batch_per_cell"], train["lr"], train["steps"]) == (168, 0, 1e-3, 2000)
+        assert (model["d_model"], model["n_heads"], model["n_blocks"]) == (128, 8, 4) and "interface" not in cfg
+    assert _resolve("hpt-equal-steps", "quick", None, None, None)[0]["train"]["steps"] == 4000
+
+
 def test_parse_tasks():
     assert mt.parse_tasks("mt21") == list(mt.MT21)
     assert mt.parse_tasks("door-open-v2, hand-insert-v3,door-open") == ["door-open-v3", "hand-insert-v3"]

@@ -42,11 +42,21 @@ DEFAULT_RUNS = Path("results/metaworld/runs")  # under the current folder (docs/
 EVAL_PARTIAL = "eval_tasks.json"
 VAL_ACTION_LOG = "val_action_loss.csv"
 VAL_FRACTION = 0.10
-#: MetaWorld settings applied over the method file before the user's ``--set`` (which wins). The grid's
-#: batch of 80 spreads over 20 cells; with 21 tasks we keep 8 samples per task per step.
+#: MetaWorld's recipe, applied over the method file before the user's ``--set`` (which wins): Table 1 is its own
+#: setting and keeps the recipe its committed runs were made with when the grid's changes (docs/metaworld.md,
+#: "Recipe"): 8 samples per task per step (168 over 21 tasks), lr 1e-3, an HPT of width 128 with 8 heads (model
+#: keys only where the method's model has them).
 MW_OVERRIDES: dict[str, dict[str, str]] = {
-    "quick": {"train.batch_size": "168", "train.steps": "2000", "train.val_every": "100"},
-    "paper": {"train.batch_size": "1024"},
+    "quick": {
+        "train.batch_size": "168",
+        "train.batch_per_cell": "0",
+        "train.lr": "1e-3",
+        "train.steps": "2000",
+        "train.val_every": "100",
+        "model.d_model": "128",
+        "model.n_heads": "8",
+    },
+    "paper": {"train.batch_size": "1024", "train.batch_per_cell": "0"},
 }
 
 
@@ -63,11 +73,15 @@ def _resolve(
 ) -> tuple[dict[str, Any], Path]:
     user = dict(overrides or {})
     max_steps_text = user.pop("eval.max_steps", None)
-    merged = {**MW_OVERRIDES.get(profile, {}), **user}
+    recipe = dict(MW_OVERRIDES.get(profile, {}))
+    own_model = resolve_method(method, profile)[0].get("model") or {}
+    recipe = {k: v for k, v in recipe.items() if not k.startswith("model.") or k[len("model.") :] in own_model}
+    merged = {**recipe, **user}  # the model keys are HPT's: another policy (the MLP, a plugin) keeps its own
     if steps is not None:
         merged.pop("train.steps", None)
     cfg, path = resolve_method(method, profile, steps, episodes, merged)
     check_config(cfg, path)  # every section, before anything is written or trained
+    cfg.pop("interface", None)  # the grid's observation interface; MetaWorld's one robot splits its own state
     max_steps = MAX_STEPS
     if max_steps_text is not None:
         try:
