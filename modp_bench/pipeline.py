@@ -152,7 +152,7 @@ def build_policy(
 
 
 def checkpoint_extra(cfg: dict[str, Any], dims: tuple[dict, dict, dict], sharing: dict | None = None) -> dict[str, Any]:
-    """What a checkpoint keeps besides the weights so that :func:`load_hpt_run` can rebuild the policy."""
+    """What a checkpoint keeps besides the weights so that :func:`load_policy_run` can rebuild the policy."""
     extra = {"model": dict(cfg["model"]), "dims": [dict(d) for d in dims], "policy": cfg["policy"]}
     if sharing is not None:
         extra["sharing"] = sharing

@@ -114,6 +114,7 @@ def bench_train(steps: int, out: Path, console: Console | None = None, methods: 
     from ..data.dataset import to_device
     from ..grid.config import load_grid
     from ..interface import get_interface
+    from ..methods import resolve_method
     from ..pipeline import build_policy
     from ..policies import build_policy_model
     from ..splits import load_split, split_path
@@ -144,8 +145,6 @@ def bench_train(steps: int, out: Path, console: Console | None = None, methods: 
         batches = to_device(_synthetic_batches(cells, dims, per_cell, horizon, gen), device)
         base = None
         if cfg.get("base_method"):  # an untrained policy of the base method's shape
-            from ..methods import resolve_method
-
             base_cfg, base_file = resolve_method(
                 str(cfg["base_method"]), "quick", overrides={"interface": cfg["interface"]}
             )
