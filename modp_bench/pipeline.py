@@ -135,6 +135,8 @@ def build_policy(
     seed_everything(int(cfg["seed"]))
     if cfg["policy"] != "modp":
         policy = build_policy_model(cfg["policy"], cfg["model"], dims, sharing, method_file)
+        if base is not None:
+            continue_base(policy, base, method_file)
         if cfg["init"] is not None:
             if cfg["policy"] != "hpt":
                 raise BenchError(f"--init loads an HPT trunk; policy {cfg['policy']!r} has none", None, "--init")
@@ -149,6 +151,18 @@ def build_policy(
         for p in trunk.parameters():
             p.requires_grad_(False)
     return policy
+
+
+def continue_base(policy: torch.nn.Module, base: torch.nn.Module, method_file: Path) -> None:
+    """A method with ``base_method:`` whose policy is not MoDP starts from its base run's weights (the same policy
+    and model; ``methods.check_config`` checks that before the base run trains): ``hpt-equal-steps`` is π_base
+    trained on with the HPT loss for MoDP's fine-tuning steps."""
+    try:
+        policy.load_state_dict(base.state_dict())
+    except RuntimeError as exc:
+        raise BenchError(
+            f"the base run's weights do not fit this model ({str(exc).splitlines()[0]})", method_file, "base_method"
+        ) from None
 
 
 def checkpoint_extra(cfg: dict[str, Any], dims: tuple[dict, dict, dict], sharing: dict | None = None) -> dict[str, Any]:
@@ -224,12 +238,14 @@ def train_policy(
 def base_run(
     cfg: dict[str, Any], base_dir: Path, run_missing: Callable[[], Any], console: Console
 ) -> tuple[torch.nn.Module, Normalizers]:
-    """π_base of a method with ``base_method:`` (MoDP): the finished run in ``base_dir``, run first by
-    ``run_missing()`` (the suite's own ``run`` with the same options) when it is not complete."""
+    """The base run of a method with ``base_method:`` (MoDP's π_base, an HPT run; any other policy continues a
+    run of its own policy): the finished run in ``base_dir``, run first by ``run_missing()`` (the suite's own
+    ``run`` with the same options) when it is not complete."""
     if complete_metrics(base_dir) is None:
         console.print(f"{cfg['method']} needs its base run: running {cfg['base_method']} first ({base_dir})")
         run_missing()
-    return load_policy_run(base_dir, torch.device(cfg["device"]), policy="hpt")
+    policy = "hpt" if cfg["policy"] == "modp" else str(cfg["policy"])
+    return load_policy_run(base_dir, torch.device(cfg["device"]), policy=policy)
 
 
 def load_policy_run(
@@ -290,6 +306,7 @@ def metrics_tail(
             **sim_rate(cells, env_steps, eval_s),
             **timing_extra,
             "resumed_from_step": train_info["resumed_from"],
+            **({"trained_in": train_info["trained_in"]} if train_info.get("trained_in") else {}),
             "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
         },
         "provenance": provenance.collect(),

@@ -22,7 +22,7 @@ from .errors import BenchError
 from .grid.config import Grid, cell_key, load_grid
 from .methods import check_config, resolve_method
 from .pipeline import base_run, check_init, done_line, metrics_tail, resolve_device, train_policy
-from .run_folder import METRICS, check_run_dir, write_config, write_metrics
+from .run_folder import METRICS, check_run_dir, reuse_training, write_config, write_metrics
 
 Cell = tuple[str, str]
 DEFAULT_RUNS = Path("results/runs")
@@ -259,7 +259,13 @@ def _train_policy(
     method names one."""
     episodes = load_demos(demos, training_cells(cfg, split), grid, base_args["grid_path"], interface)
     base = _base_run(cfg, demos, out, console, progress, base_args) if cfg.get("base_method") else None
-    return train_policy(cfg, method_file, episodes, base, run_dir, dev, console, progress, interface)
+    sibling = reuse_training(run_dir, cfg, console)
+    policy, normalizers, info = train_policy(
+        cfg, method_file, episodes, base, run_dir, dev, console, progress, interface
+    )
+    if sibling is not None:  # this run did not train: its cost is its evaluation (the sibling's metrics hold the rest)
+        info.update(train_s=0.0, samples_per_s=0.0, trained_in=sibling.relative_to(out).as_posix())
+    return policy, normalizers, info
 
 
 def _base_run(

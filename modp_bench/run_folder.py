@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +20,10 @@ CONFIG = "config.yaml"
 METRICS = "metrics.json"
 #: Config entries that locate inputs but do not change the run (moving the demos folder is fine).
 _LOCATION_KEYS = ("demos", "device")
+#: Config entries that choose what is evaluated, not what is trained.
+_EVAL_KEYS = ("group", "split", "eval", "eval_cells")
+#: The files that hold a finished training (``train.py``'s checkpoint and log).
+_TRAINING_FILES = ("checkpoint.pt", "train_log.csv")
 
 
 def _diff(a: Any, b: Any, prefix: str = "") -> str | None:
@@ -98,3 +103,52 @@ def check_run_dir(run_dir: Path, cfg: dict[str, Any], console: Console) -> dict[
             "delete the folder to rerun)"
         )
     return metrics
+
+
+def training_identity(cfg: dict[str, Any]) -> dict[str, Any]:
+    """What decides a trained model: the resolved config without its location and evaluation entries, plus the
+    set of cells it is trained on (the split's training cells, and its test cells for ``train_on_test``)."""
+    ident = {k: v for k, v in _comparable(cfg).items() if k not in _EVAL_KEYS}
+    split = cfg.get("split") or {}
+    cells = list(split.get("train") or []) + (list(split.get("test") or []) if cfg.get("train_on_test") else [])
+    ident["training_cells"] = sorted(str(c) for c in cells)
+    return json.loads(json.dumps(ident))
+
+
+def trained_sibling(run_dir: Path, cfg: dict[str, Any]) -> Path | None:
+    """A finished run of the same method and seed in another group of the same protocol
+    (``<protocol>/<group>/<method>/seed<k>``) whose :func:`training_identity` equals ``cfg``'s, or None. The
+    oracle is one: trained on train + test cells, its training set is the whole grid in every canonical group."""
+    run_dir = Path(run_dir)
+    want = training_identity(cfg)
+    for other in sorted(run_dir.parent.parent.parent.glob(f"*/{run_dir.parent.name}/{run_dir.name}")):
+        if other.resolve() == run_dir.resolve() or complete_metrics(other) is None:
+            continue
+        if not all((other / f).is_file() for f in _TRAINING_FILES):
+            continue
+        try:
+            saved = yaml.safe_load((other / CONFIG).read_text()) or {}
+        except (OSError, yaml.YAMLError):
+            continue
+        if isinstance(saved, dict) and training_identity(saved) == want:
+            return other
+    return None
+
+
+def reuse_training(run_dir: Path, cfg: dict[str, Any], console: Console) -> Path | None:
+    """Before a run trains: copy a :func:`trained_sibling`'s checkpoint and training log into ``run_dir`` (the
+    trainer then finds its training complete), announced; returns the sibling, or None when there is none or
+    ``run_dir`` has a checkpoint of its own already."""
+    run_dir = Path(run_dir)
+    if (run_dir / _TRAINING_FILES[0]).exists():
+        return None
+    sibling = trained_sibling(run_dir, cfg)
+    if sibling is None:
+        return None
+    run_dir.mkdir(parents=True, exist_ok=True)
+    for name in reversed(_TRAINING_FILES):  # the checkpoint last: its presence means the copy is whole
+        tmp = run_dir / (name + ".tmp")
+        shutil.copyfile(sibling / name, tmp)
+        os.replace(tmp, run_dir / name)
+    console.print(f"same training cells and config as {sibling}: its trained checkpoint reused, not retrained")
+    return sibling

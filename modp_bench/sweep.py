@@ -226,6 +226,27 @@ def base_method(method: str) -> str | None:
     return str(base) if base else None
 
 
+def trains_on_test(method: str) -> bool:
+    """Whether ``method`` trains on the held-out cells too (the oracle): then its training set is the same in every
+    group whose train + test cells are the same, and one run's training serves the others."""
+    from .methods import resolve_method
+
+    cfg, _ = resolve_method(method, "quick", None, None, None)
+    return bool(cfg.get("train_on_test"))
+
+
+def split_cells(protocol: str, group: str, splits_dir: Path = Path("splits")) -> frozenset | None:
+    """Train + test cells of a split file, or None if it cannot be loaded here."""
+    try:
+        from .grid.config import load_grid
+        from .splits import load_split, split_path
+
+        split = load_split(split_path(splits_dir, protocol, group), load_grid())
+    except (BenchError, OSError):
+        return None
+    return frozenset(split.train) | frozenset(split.test)
+
+
 def current_hashes(protocol: str, group: str, splits_dir: Path = Path("splits")) -> tuple[str, str] | None:
     """(grid hash, split hash) of the packaged grid and the current split file; None if the split cannot be
     loaded here (e.g. another suite)."""
@@ -292,8 +313,13 @@ def plan(
     expected_episodes: Mapping[str, int] | None = None,
 ) -> list[Job]:
     """Jobs in queue order (seed-major, base methods first), completed runs marked ``skipped``, a run that builds
-    on a base run (``base_method``) depending on it."""
+    on a base run (``base_method``) depending on it, and a ``train_on_test`` run on the first queued run of the
+    same method and seed whose train + test cells are the same (it then reuses that training:
+    :func:`modp_bench.run_folder.reuse_training`)."""
     bases = {m: base_method(m) for m in methods}
+    on_test = {m for m in methods if trains_on_test(m)}
+    cells_of: dict[str, frozenset | None] = {}
+    first_trainer: dict[tuple[str, int], Job] = {}
     order = sorted(methods, key=lambda m: (m not in bases.values(), methods.index(m)))
     jobs: list[Job] = []
     hashes: dict[tuple[str, str], tuple[str, str] | None] = {}
@@ -322,6 +348,19 @@ def plan(
                 base_job = base_jobs.get(bases[method] or "")
                 if base_job is not None and base_job.status != "skipped":
                     job.depends_on = base_job
+                if method in on_test and job.status == "queued" and job.depends_on is None:
+                    for g in {group} | {j.spec.group for j in first_trainer.values()}:
+                        if g not in cells_of:
+                            cells_of[g] = split_cells(protocol, g)
+                    first = first_trainer.get((method, seed))
+                    if (
+                        first is not None
+                        and cells_of[group] is not None
+                        and cells_of[group] == cells_of[first.spec.group]
+                    ):
+                        job.depends_on = first
+                    else:
+                        first_trainer.setdefault((method, seed), job)
                 jobs.append(job)
     return jobs
 

@@ -364,3 +364,21 @@ def test_sigterm_stops_the_sweep_its_runs_and_writes_the_record(tmp_path: Path):
             os.kill(pid, 0)
     record = json.loads((out / "canonical" / "sweeps.jsonl").read_text().splitlines()[-1])
     assert record["interrupted"] is True
+
+
+def test_plan_has_the_oracle_of_later_groups_wait_for_the_first_one_s_training(tmp_path: Path, monkeypatch):
+    """The oracle trains on train + test cells, the whole grid in every canonical group: one training per seed,
+    the other groups' runs wait for it and reuse it; hpt (its own training cells per group) waits for nothing."""
+    from modp_bench.runtime import REPO_ROOT
+
+    monkeypatch.chdir(REPO_ROOT)
+    groups = ["in-domain", "cross-agent", "cross-env", "cross-domain"]
+    jobs = sw.plan("canonical", groups, ["hpt", "oracle"], [0, 1], "quick", 30, tmp_path, {}, sw.run_argv)
+    deps = {(j.spec.method, j.spec.group, j.spec.seed): j.depends_on for j in jobs}
+    for seed in (0, 1):
+        first = deps[("oracle", "in-domain", seed)]
+        assert first is None
+        for g in groups[1:]:
+            dep = deps[("oracle", g, seed)]
+            assert dep is not None and (dep.spec.group, dep.spec.seed) == ("in-domain", seed)
+            assert deps[("hpt", g, seed)] is None
