@@ -8,8 +8,9 @@ A method file (docs/training.md, "Method files")::
     plugin: my_policy.py     # optional: a Python file beside this YAML that registers its policy (docs/plugins.md)
     interface: shared        # observation / action interface (modp_bench/interface.py): per-agent | shared
     extends: hpt             # optional: deep-merge this file over another method's file (own model_sizes replace)
-    base_method: hpt         # optional: the finished run this method builds on (MoDP's pi_base)
-    steps_of: modp           # optional: train.steps = that method's steps plus its base_method's (equal compute)
+    base_method: hpt         # optional: the finished run this method builds on (MoDP's pi_base; any other
+                             # policy continues training that run's weights)
+    steps_of: modp           # optional: train.steps = that method's train.steps under the same options
     train_on_test: false     # oracle: add the held-out cells to the training cells
     model_size: default      # a key of model_sizes
     model_sizes: {default: {...ModelConfig fields...}, small: {...}}
@@ -213,26 +214,22 @@ def resolve_method(
     for key, text in overrides.items():
         set_key(cfg, key, text, path)
     if raw.get("steps_of"):
-        cfg.setdefault("train", {})["steps"] = _total_steps(str(raw["steps_of"]), profile, steps, overrides, path)
+        cfg.setdefault("train", {})["steps"] = _steps_of(str(raw["steps_of"]), name, profile, steps, overrides, path)
     return cfg, path
 
 
-def _total_steps(name: str, profile: str, steps: int | None, overrides: dict[str, str], file: Path) -> int:
-    """``steps_of: NAME``: the optimiser steps NAME's weights see under the same options, its own plus its
-    ``base_method``'s (MoDP: π_base + fine-tuning), so an equal-compute control follows any profile, suite or
-    ``--steps`` (docs/method.md, "Equal compute")."""
-    total, seen = 0, {name}
-    cfg, _ = resolve_method(name, profile, steps, None, overrides)
-    while True:
-        total += int((cfg.get("train") or {}).get("steps", 0))
-        base = cfg.get("base_method")
-        if not base:
-            return total
-        if base in seen:
-            raise BenchError(f"base_method cycle through {base!r}", file, "steps_of")
-        seen.add(str(base))
-        mine = {k: v for k, v in overrides.items() if not k.startswith(f"{cfg.get('policy')}.")}
-        cfg, _ = resolve_method(str(base), profile, steps, None, mine)
+def _steps_of(other: str, name: str, profile: str, steps: int | None, overrides: dict[str, str], file: Path) -> int:
+    """``steps_of: OTHER``: OTHER's ``train.steps`` under the same profile, ``--steps`` and ``--set`` options, so
+    that an equal-compute control (``hpt-equal-steps``: MoDP's fine-tuning steps on the same π_base) follows any
+    profile, suite or ``--steps`` (docs/method.md, "Equal compute")."""
+    if other == name:
+        raise BenchError("a method cannot take its steps from itself", file, "steps_of")
+    raw, _ = load_method(other)
+    if raw.get("steps_of"):
+        raise BenchError(f"{other!r} takes its steps from another method too; name that one", file, "steps_of")
+    mine = {k: v for k, v in overrides.items() if k.split(".")[0] in ("train", "model", "model_size")}
+    cfg, _ = resolve_method(other, profile, steps, None, mine)
+    return int((cfg.get("train") or {}).get("steps", 0))
 
 
 def check_config(cfg: dict[str, Any], file: Path | str) -> EvalConfig:
@@ -255,4 +252,15 @@ def check_config(cfg: dict[str, Any], file: Path | str) -> EvalConfig:
             raise BenchError("policy modp builds on a finished HPT run: name it with base_method:", file, "base_method")
 
         MoDPConfig.from_dict(cfg.get("modp"), str(file))
+    elif cfg.get("base_method") and cfg["policy"] != "expert":
+        base, _ = resolve_method(str(cfg["base_method"]), str(cfg.get("profile", "quick")))
+        if base.get("policy") != cfg["policy"] or base.get("model") != resolve_method(
+            str(cfg["method"]), str(cfg.get("profile", "quick"))
+        )[0].get("model"):
+            raise BenchError(
+                f"a {cfg['policy']} method continues its base run's weights: base_method {cfg['base_method']!r} must "
+                "have the same policy and model",
+                file,
+                "base_method",
+            )
     return ev

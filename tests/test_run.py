@@ -9,6 +9,7 @@ import signal
 from pathlib import Path
 
 import pytest
+import torch
 import yaml
 from helpers import TINY_TRAIN, collect_tiny, run_args, run_cli, stable
 from typer.testing import CliRunner
@@ -16,7 +17,7 @@ from typer.testing import CliRunner
 from modp_bench.cli import app
 from modp_bench.errors import BenchError
 from modp_bench.grid.config import load_grid
-from modp_bench.methods import resolve_method
+from modp_bench.methods import check_config, resolve_method
 
 TINY = [*TINY_TRAIN, "--set", "eval.parallel_envs=2"]  # the tiny run, two episodes stepped in lockstep
 
@@ -105,17 +106,57 @@ def test_modp_fine_tunes_fewer_steps_than_its_base_unless_steps_is_given() -> No
         assert resolve_method(method, "quick", steps=9)[0]["train"]["steps"] == 9, method
 
 
-def test_the_equal_compute_row_trains_modp_s_total_steps_under_any_options() -> None:
-    """hpt-equal-steps (steps_of: modp) = modp's fine-tuning steps + its pi_base's, whatever sets them."""
-    total = {
-        args: sum(resolve_method(m, *args)[0]["train"]["steps"] for m in ("hpt", "modp"))
-        for args in (("quick",), ("paper",), ("quick", 9))
-    }
-    assert total[("quick",)] == 3500 and total[("quick", 9)] == 18
-    for args, want in total.items():
+def test_the_equal_compute_row_continues_pi_base_for_modp_s_fine_tuning_steps_under_any_options() -> None:
+    """hpt-equal-steps (base_method: hpt, steps_of: modp) = pi_base + modp's fine-tuning steps, whatever sets them."""
+    for args in (("quick",), ("paper",), ("quick", 9)):
         cfg = resolve_method("hpt-equal-steps", *args)[0]
-        assert cfg["train"]["steps"] == want and cfg["policy"] == "hpt" and "steps_of" not in cfg, args
-    assert resolve_method("hpt-equal-steps", "quick", overrides={"train.steps": "5"})[0]["train"]["steps"] == 10
+        want = resolve_method("modp", *args)[0]["train"]["steps"]
+        assert cfg["train"]["steps"] == want and cfg["policy"] == "hpt" and cfg["base_method"] == "hpt", args
+        assert "steps_of" not in cfg and cfg["model"] == resolve_method("hpt", *args)[0]["model"], args
+    assert resolve_method("hpt-equal-steps", "quick")[0]["train"]["steps"] == 1000
+    assert resolve_method("hpt-equal-steps", "quick", overrides={"train.steps": "5"})[0]["train"]["steps"] == 5
+
+
+def test_a_policy_other_than_modp_continues_its_base_run_s_weights() -> None:
+    """build_policy on a base: the same weights (hpt-equal-steps starts where MoDP starts); a base of another
+    model is refused in one line."""
+    from rich.console import Console
+
+    from modp_bench.pipeline import build_policy
+    from modp_bench.policies import build_policy_model
+
+    dims = ({"a1": 5, "a2": 3}, {"e1": 4}, {"a1": 2, "a2": 2})
+    model = {
+        "d_model": 16,
+        "n_blocks": 1,
+        "n_heads": 2,
+        "n_latents": 2,
+        "n_input_tokens": 2,
+        "stem_hidden": 8,
+        "head_hidden": 8,
+        "horizon": 2,
+    }
+    base = build_policy_model("hpt", model, dims, None)
+    cfg = {"seed": 3, "policy": "hpt", "model": model, "init": None, "freeze_trunk": False}
+    policy = build_policy(cfg, dims, base, Path("baselines/hpt-equal-steps.yaml"), Console())
+    assert all(torch.equal(v, base.state_dict()[k]) for k, v in policy.state_dict().items())
+    fresh = build_policy(cfg, dims, None, Path("baselines/hpt.yaml"), Console()).state_dict()
+    assert not all(torch.equal(v, base.state_dict()[k]) for k, v in fresh.items())
+    wider = {**model, "d_model": 32}
+    with pytest.raises(BenchError, match="do not fit") as exc:
+        build_policy({**cfg, "model": wider}, dims, base, Path("baselines/hpt-equal-steps.yaml"), Console())
+    assert exc.value.field == "base_method" and "\n" not in str(exc.value)
+
+
+def test_a_continuation_of_a_base_with_another_model_is_refused_before_anything_trains(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("MODP_BASELINES", str(tmp_path))
+    (tmp_path / "hpt-wide.yaml").write_text("method: hpt-wide\nextends: hpt\nbase_method: hpt\nmodel: {d_model: 128}\n")
+    cfg, path = resolve_method("hpt-wide", "quick")
+    with pytest.raises(BenchError, match="same policy and model") as exc:
+        check_config(cfg, path)
+    assert exc.value.field == "base_method"
 
 
 # -- the run folder and the resumable evaluation file (no simulator) ----------------------------------------------
@@ -309,3 +350,38 @@ def test_init_loads_an_official_format_trunk_and_rejects_a_mismatch(tmp_path: Pa
     with pytest.raises(BenchError, match="not a plain-tensor checkpoint") as err:
         load_pretrained_trunk(target, tmp_path / "garbage.pth", Console(quiet=True))
     assert "\n" not in str(err.value)
+
+
+def test_a_run_reuses_the_identical_training_of_another_group(tmp_path: Path) -> None:
+    """reuse_training copies a finished sibling's checkpoint when only what is evaluated differs (the oracle's
+    groups); another training config or another set of training cells trains afresh."""
+    from rich.console import Console
+
+    from modp_bench.run_folder import reuse_training, write_config, write_metrics
+
+    def cfg(group: str, train: list, test: list, lr: float = 1e-3) -> dict:
+        return {
+            "method": "oracle",
+            "train_on_test": True,
+            "train": {"steps": 5, "lr": lr},
+            "group": group,
+            "split": {"hash": group, "train": train, "test": test},
+            "eval": {"episodes": 3},
+            "eval_cells": test,
+            "demos": f"demos-{group}",
+        }
+
+    first = tmp_path / "canonical" / "cross-env" / "oracle" / "seed0"
+    write_config(first, cfg("cross-env", ["a1:e1", "a2:e1"], ["a1:e2"]), Path("oracle.yaml"))
+    (first / "checkpoint.pt").write_bytes(b"weights")
+    (first / "train_log.csv").write_text("step,loss\n5,0.1\n")
+    here = tmp_path / "canonical" / "cross-agent" / "oracle" / "seed0"
+    same = cfg("cross-agent", ["a1:e2", "a1:e1"], ["a2:e1"])
+    assert reuse_training(here, same, Console()) is None  # the sibling has not finished
+    write_metrics(first, {"complete": True})
+    for other in (cfg("cross-agent", ["a1:e2", "a1:e1"], ["a2:e1"], lr=2e-3), cfg("cross-agent", ["a1:e1"], ["a2:e1"])):
+        assert reuse_training(here, other, Console()) is None and not (here / "checkpoint.pt").exists()
+    assert reuse_training(tmp_path / "canonical" / "cross-agent" / "hpt" / "seed0", same, Console()) is None
+    assert reuse_training(here, same, Console()) == first
+    assert (here / "checkpoint.pt").read_bytes() == b"weights" and (here / "train_log.csv").exists()
+    assert reuse_training(here, same, Console()) is None  # a checkpoint of its own already
