@@ -171,3 +171,27 @@ def test_a_checkpoint_that_holds_code_is_refused_in_one_line(tmp_path: Path) -> 
     out = " ".join(r.output.split())
     assert r.exit_code == 2 and "not a plain-tensor checkpoint" in out and "weights_only" not in out, r.output
     assert len(r.output.strip().splitlines()) <= 3 and not out_dir.exists()
+
+
+@pytest.mark.sim
+def test_a_damaged_partial_collection_is_found_before_work_and_recovered(tmp_path: Path) -> None:
+    """Item 3 of the bad-input classes: a killed collect left a truncated chunk in its ``.partial`` folder. The
+    rerun finds it before simulating, says so in one line, drops it, collects it again and completes the cell."""
+    from io import StringIO
+
+    from rich.console import Console
+
+    from modp_bench.data.collect import collect_cell, collect_cmd
+    from modp_bench.data.store import load_cell_episodes
+
+    out = tmp_path / "demos"
+    with pytest.raises(KeyboardInterrupt):
+        collect_cell(None, "a5", "e4", 2, str(out), 1, stop_after_chunks=1)
+    chunk = out / "a5_e4.partial" / "chunk_0000.h5"
+    chunk.write_bytes(chunk.read_bytes()[:100])
+    log = StringIO()
+    res = collect_cmd(cells="a5:e4", episodes=2, out=out, chunk_size=1, console=Console(file=log, width=200))
+    lines = [ln for ln in log.getvalue().splitlines() if "damaged chunk" in ln]
+    assert len(lines) == 1 and "a5_e4.partial" in lines[0] and "Traceback" not in log.getvalue()
+    assert res[0].status == "collected" and not (out / "a5_e4.partial").exists()
+    assert len(load_cell_episodes(out, "a5", "e4")) == 2 and not list(out.rglob("*.tmp*"))
