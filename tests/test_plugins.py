@@ -141,6 +141,14 @@ def test_a_user_method_runs_end_to_end_through_the_cli(tiny, user_methods: Path)
     assert m["method"] == "throwaway" and m["cells"]["a5:e5"]["episodes"] == 2
     cfg = yaml.safe_load((run / "config.yaml").read_text())
     assert cfg["policy"] == "throwaway-linear" and cfg["plugin"] == "linear_policy.py"
+    # a plugin method with a base run of its own policy continues that run's weights (as hpt-equal-steps does hpt)
+    (user_methods / "throwaway-more.yaml").write_text(
+        "method: throwaway-more\nextends: throwaway\nbase_method: throwaway\n"
+    )
+    r = run_cli(*run_args(tiny, "throwaway-more"), *TINY_TRAIN)
+    assert r.returncode == 0, r.stderr[-3000:]
+    more = tiny["out"] / "canonical" / "cross-domain" / "throwaway-more" / "seed0"
+    assert json.loads((more / "metrics.json").read_text())["complete"]
     rep = run_cli("report", "--runs", str(tiny["out"]), "--out", str(tiny["out"] / "report"))
     assert rep.returncode == 0, rep.stderr[-3000:]
     assert "throwaway" in (tiny["out"] / "report" / "leaderboard.md").read_text()
