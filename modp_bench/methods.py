@@ -10,7 +10,7 @@ A method file (docs/training.md, "Method files")::
     extends: hpt             # optional: deep-merge this file over another method's file (own model_sizes replace)
     base_method: hpt         # optional: the finished run this method builds on (MoDP's pi_base; any other
                              # policy continues training that run's weights)
-    steps_of: modp           # optional: train.steps = that method's train.steps under the same options
+    steps_of: modp           # optional: train.steps so that this method's weights see as many steps as modp's
     train_on_test: false     # oracle: add the held-out cells to the training cells
     model_size: default      # a key of model_sizes
     model_sizes: {default: {...ModelConfig fields...}, small: {...}}
@@ -218,18 +218,39 @@ def resolve_method(
     return cfg, path
 
 
-def _steps_of(other: str, name: str, profile: str, steps: int | None, overrides: dict[str, str], file: Path) -> int:
-    """``steps_of: OTHER``: OTHER's ``train.steps`` under the same profile, ``--steps`` and ``--set`` options, so
-    that an equal-compute control (``hpt-equal-steps``: MoDP's fine-tuning steps on the same π_base) follows any
-    profile, suite or ``--steps`` (docs/method.md, "Equal compute")."""
+def _steps_of(
+    other: str, name: str, profile: str, steps: int | None, overrides: dict[str, str], file: Path
+) -> int:
+    """``steps_of: OTHER``: this method's ``train.steps`` such that its weights see as many optimiser steps in all
+    as OTHER's do (OTHER's own plus its ``base_method`` chain's: MoDP's π_base + fine-tuning), less the steps its
+    own ``base_method`` chain gives it, under the same profile, ``--steps`` and ``--set`` options. From scratch,
+    ``hpt-equal-steps`` gets MoDP's 1000 + 2500 = 3500 on the quick profile; continuing π_base it would get 1000
+    (docs/method.md, "Equal compute")."""
     if other == name:
         raise BenchError("a method cannot take its steps from itself", file, "steps_of")
-    raw, _ = load_method(other)
-    if raw.get("steps_of"):
-        raise BenchError(f"{other!r} takes its steps from another method too; name that one", file, "steps_of")
     mine = {k: v for k, v in overrides.items() if k.split(".")[0] in ("train", "model", "model_size")}
-    cfg, _ = resolve_method(other, profile, steps, None, mine)
-    return int((cfg.get("train") or {}).get("steps", 0))
+    total = _chain_steps(other, profile, steps, mine, file)
+    raw, _ = load_method(name)
+    base = (deep_merge(raw, (raw.get("profiles") or {}).get(profile, {}))).get("base_method")
+    own = total - (_chain_steps(str(base), profile, steps, mine, file) if base else 0)
+    if own <= 0:
+        raise BenchError(f"{other!r} trains no more steps than this method's base run ({total})", file, "steps_of")
+    return own
+
+
+def _chain_steps(name: str, profile: str, steps: int | None, overrides: dict[str, str], file: Path) -> int:
+    """The optimiser steps ``name``'s weights see: its own plus its ``base_method`` chain's."""
+    total, seen = 0, {name}
+    cfg, _ = resolve_method(name, profile, steps, None, overrides)
+    while True:
+        total += int((cfg.get("train") or {}).get("steps", 0))
+        base = cfg.get("base_method")
+        if not base:
+            return total
+        if base in seen:
+            raise BenchError(f"base_method cycle through {base!r}", file, "steps_of")
+        seen.add(str(base))
+        cfg, _ = resolve_method(str(base), profile, steps, None, overrides)
 
 
 def check_config(cfg: dict[str, Any], file: Path | str) -> EvalConfig:

@@ -55,8 +55,7 @@ def test_the_metaworld_recipe_does_not_follow_the_grid_s():
         train, model = cfg["train"], cfg["model"]
         assert (train["batch_size"], train["batch_per_cell"], train["lr"], train["steps"]) == (168, 0, 1e-3, 2000)
         assert (model["d_model"], model["n_heads"], model["n_blocks"]) == (128, 8, 4) and "interface" not in cfg
-    equal = _resolve("hpt-equal-steps", "quick", None, None, None)[0]
-    assert equal["train"]["steps"] == 2000 and equal["base_method"] == "hpt"  # MoDP's 2000 on the same pi_base
+    assert _resolve("hpt-equal-steps", "quick", None, None, None)[0]["train"]["steps"] == 4000
 
 
 def test_parse_tasks():
@@ -152,7 +151,7 @@ def test_tiny_collect_run_report_on_two_tasks(tmp_path):
 
     common = ["--suite", "metaworld", "--tasks", TWO, "--demos", str(demos), "--out", str(runs), "--episodes", "1"]
     small = ["--steps", "3", "--set", "train.log_every=1", "--set", "train.val_every=1", "--set", "eval.max_steps=30"]
-    # mlp: a registered policy the suite knows nothing special about; hpt-equal-steps: the hpt run trained on
+    # mlp: a registered policy the suite knows nothing special about; hpt-equal-steps: HPT for MoDP's total steps
     for method in ("hpt", "modp", "mlp", "hpt-equal-steps"):
         _runs_ok(run_cli("run", "--method", method, *common, *small, cwd=tmp_path))
         run_dir = runs / "scratch" / method / "seed0"
@@ -161,7 +160,7 @@ def test_tiny_collect_run_report_on_two_tasks(tmp_path):
         assert set(m["cells"]) == set(TWO.split(","))
         for c in m["cells"].values():
             assert c["episodes"] == 1 and 0 <= c["successes_once"] <= 1 and 1 <= c["mean_steps"] <= 30
-        steps = 3  # --steps 3 sets modp's and hpt-equal-steps' steps and their pi_base's
+        steps = 6 if method == "hpt-equal-steps" else 3  # --steps 3 sets modp's and its pi_base's
         assert m["train_steps"] == steps
         log = (run_dir / "train_log.csv").read_text().splitlines()
         header = log[0].split(",")

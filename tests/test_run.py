@@ -106,15 +106,30 @@ def test_modp_fine_tunes_fewer_steps_than_its_base_unless_steps_is_given() -> No
         assert resolve_method(method, "quick", steps=9)[0]["train"]["steps"] == 9, method
 
 
-def test_the_equal_compute_row_continues_pi_base_for_modp_s_fine_tuning_steps_under_any_options() -> None:
-    """hpt-equal-steps (base_method: hpt, steps_of: modp) = pi_base + modp's fine-tuning steps, whatever sets them."""
-    for args in (("quick",), ("paper",), ("quick", 9)):
+def test_the_equal_compute_row_trains_modp_s_total_steps_under_any_options(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """hpt-equal-steps (steps_of: modp) = modp's fine-tuning steps + its pi_base's, whatever sets them; the same
+    control continuing pi_base (base_method: hpt) gets only the fine-tuning steps."""
+    total = {
+        args: sum(resolve_method(m, *args)[0]["train"]["steps"] for m in ("hpt", "modp"))
+        for args in (("quick",), ("paper",), ("quick", 9))
+    }
+    assert total[("quick",)] == 3500 and total[("quick", 9)] == 18
+    for args, want in total.items():
         cfg = resolve_method("hpt-equal-steps", *args)[0]
-        want = resolve_method("modp", *args)[0]["train"]["steps"]
-        assert cfg["train"]["steps"] == want and cfg["policy"] == "hpt" and cfg["base_method"] == "hpt", args
-        assert "steps_of" not in cfg and cfg["model"] == resolve_method("hpt", *args)[0]["model"], args
-    assert resolve_method("hpt-equal-steps", "quick")[0]["train"]["steps"] == 1000
-    assert resolve_method("hpt-equal-steps", "quick", overrides={"train.steps": "5"})[0]["train"]["steps"] == 5
+        assert cfg["train"]["steps"] == want and cfg["policy"] == "hpt" and "steps_of" not in cfg, args
+    assert resolve_method("hpt-equal-steps", "quick", overrides={"train.steps": "5"})[0]["train"]["steps"] == 10
+    monkeypatch.setenv("MODP_BASELINES", str(tmp_path))
+    (tmp_path / "hpt-on.yaml").write_text("method: hpt-on\nextends: hpt\nbase_method: hpt\nsteps_of: modp\n")
+    for args in (("quick",), ("paper",), ("quick", 9)):
+        assert (
+            resolve_method("hpt-on", *args)[0]["train"]["steps"] == resolve_method("modp", *args)[0]["train"]["steps"]
+        )
+    (tmp_path / "hpt-long.yaml").write_text("method: hpt-long\nextends: hpt\nbase_method: hpt-on\nsteps_of: modp\n")
+    with pytest.raises(BenchError, match="no more steps") as exc:
+        resolve_method("hpt-long", "quick")
+    assert exc.value.field == "steps_of"
 
 
 def test_a_policy_other_than_modp_continues_its_base_run_s_weights() -> None:
