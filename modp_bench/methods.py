@@ -218,9 +218,7 @@ def resolve_method(
     return cfg, path
 
 
-def _steps_of(
-    other: str, name: str, profile: str, steps: int | None, overrides: dict[str, str], file: Path
-) -> int:
+def _steps_of(other: str, name: str, profile: str, steps: int | None, overrides: dict[str, str], file: Path) -> int:
     """``steps_of: OTHER``: this method's ``train.steps`` such that its weights see as many optimiser steps in all
     as OTHER's do (OTHER's own plus its ``base_method`` chain's: MoDP's π_base + fine-tuning), less the steps its
     own ``base_method`` chain gives it, under the same profile, ``--steps`` and ``--set`` options. From scratch,
