@@ -272,6 +272,7 @@ def check_config(cfg: dict[str, Any], file: Path | str) -> EvalConfig:
 
         MoDPConfig.from_dict(cfg.get("modp"), str(file))
     elif cfg.get("base_method") and cfg["policy"] != "expert":
+        # Both files resolved without --set: the base run gets the same overrides, so they cannot split them.
         base, _ = resolve_method(str(cfg["base_method"]), str(cfg.get("profile", "quick")))
         if base.get("policy") != cfg["policy"] or base.get("model") != resolve_method(
             str(cfg["method"]), str(cfg.get("profile", "quick"))

@@ -235,30 +235,30 @@ def trains_on_test(method: str) -> bool:
     return bool(cfg.get("train_on_test"))
 
 
-def split_cells(protocol: str, group: str, splits_dir: Path = Path("splits")) -> frozenset | None:
-    """Train + test cells of a split file, or None if it cannot be loaded here."""
-    try:
-        from .grid.config import load_grid
-        from .splits import load_split, split_path
-
-        split = load_split(split_path(splits_dir, protocol, group), load_grid())
-    except (BenchError, OSError):
-        return None
-    return frozenset(split.train) | frozenset(split.test)
-
-
-def current_hashes(protocol: str, group: str, splits_dir: Path = Path("splits")) -> tuple[str, str] | None:
-    """(grid hash, split hash) of the packaged grid and the current split file; None if the split cannot be
-    loaded here (e.g. another suite)."""
+def _current_split(protocol: str, group: str, splits_dir: Path) -> tuple[Any, Any] | None:
+    """(packaged grid, current split file) of a group, or None if the split cannot be loaded here (e.g. another
+    suite)."""
     try:
         from .grid.config import load_grid
         from .splits import load_split, split_path
 
         grid = load_grid()
-        split = load_split(split_path(splits_dir, protocol, group), grid)
+        return grid, load_split(split_path(splits_dir, protocol, group), grid)
     except (BenchError, OSError):
         return None
-    return grid.hash(), split.split_hash()
+
+
+def split_cells(protocol: str, group: str, splits_dir: Path = Path("splits")) -> frozenset | None:
+    """Train + test cells of a split file, or None if it cannot be loaded here."""
+    loaded = _current_split(protocol, group, splits_dir)
+    return None if loaded is None else frozenset(loaded[1].train) | frozenset(loaded[1].test)
+
+
+def current_hashes(protocol: str, group: str, splits_dir: Path = Path("splits")) -> tuple[str, str] | None:
+    """(grid hash, split hash) of the packaged grid and the current split file; None if the split cannot be
+    loaded here (e.g. another suite)."""
+    loaded = _current_split(protocol, group, splits_dir)
+    return None if loaded is None else (loaded[0].hash(), loaded[1].split_hash())
 
 
 def stale_reason(
@@ -320,6 +320,12 @@ def plan(
     on_test = {m for m in methods if trains_on_test(m)}
     cells_of: dict[str, frozenset | None] = {}
     first_trainer: dict[tuple[str, int], Job] = {}
+
+    def cells(group: str) -> frozenset | None:
+        if group not in cells_of:
+            cells_of[group] = split_cells(protocol, group)
+        return cells_of[group]
+
     order = sorted(methods, key=lambda m: (m not in bases.values(), methods.index(m)))
     jobs: list[Job] = []
     hashes: dict[tuple[str, str], tuple[str, str] | None] = {}
@@ -349,15 +355,9 @@ def plan(
                 if base_job is not None and base_job.status != "skipped":
                     job.depends_on = base_job
                 if method in on_test and job.status == "queued" and job.depends_on is None:
-                    for g in {group} | {j.spec.group for j in first_trainer.values()}:
-                        if g not in cells_of:
-                            cells_of[g] = split_cells(protocol, g)
                     first = first_trainer.get((method, seed))
-                    if (
-                        first is not None
-                        and cells_of[group] is not None
-                        and cells_of[group] == cells_of[first.spec.group]
-                    ):
+                    here = cells(group)
+                    if first is not None and here is not None and here == cells(first.spec.group):
                         job.depends_on = first
                     else:
                         first_trainer.setdefault((method, seed), job)
