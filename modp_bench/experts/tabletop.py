@@ -133,8 +133,11 @@ class PlaceSphereExpert(Expert):
             self.count = self.count + 1 if sphere[2] > self.last_z - 0.001 else 0
             self.last_z = min(self.last_z, float(sphere[2]))
             low = sphere[2] < rest_z + self.release_height and off_xy < 0.003
+            # Fetch's pitched fingers stop on the bin's walls ~1 cm up: release at the rim instead of counting
+            # stalled steps (a counter the policies cannot observe).
+            at_rim = self.io.has_base and sphere[2] < rest_z + 0.015 and off_xy < 0.006
             stalled = self.count >= 3 and sphere[2] < rest_z + 0.015 and off_xy < 0.006
-            if low or stalled:
+            if low or at_rim or stalled:
                 self.phase, self.count = "release", 0
         if self.phase == "release" and self.count >= self.open_steps:
             self.phase = "retreat"
