@@ -221,8 +221,8 @@ def resolve_method(
 def _steps_of(other: str, name: str, profile: str, steps: int | None, overrides: dict[str, str], file: Path) -> int:
     """``steps_of: OTHER``: this method's ``train.steps`` such that its weights see as many optimiser steps in all
     as OTHER's do (OTHER's own plus its ``base_method`` chain's: MoDP's π_base + fine-tuning), less the steps its
-    own ``base_method`` chain gives it, under the same profile, ``--steps`` and ``--set`` options. From scratch,
-    ``hpt-equal-steps`` gets MoDP's 1000 + 2500 = 3500 on the quick profile; continuing π_base it would get 1000
+    own ``base_method`` chain gives it, under the same profile, ``--steps`` and ``--set`` options. Continuing
+    π_base, ``hpt-equal-steps`` gets MoDP's 1000 on the quick profile; from scratch it would get 1000 + 2500
     (docs/method.md, "Equal compute")."""
     if other == name:
         raise BenchError("a method cannot take its steps from itself", file, "steps_of")

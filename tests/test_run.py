@@ -109,24 +109,28 @@ def test_modp_fine_tunes_fewer_steps_than_its_base_unless_steps_is_given() -> No
 def test_the_equal_compute_row_trains_modp_s_total_steps_under_any_options(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """hpt-equal-steps (steps_of: modp) = modp's fine-tuning steps + its pi_base's, whatever sets them; the same
-    control continuing pi_base (base_method: hpt) gets only the fine-tuning steps."""
+    """hpt-equal-steps (base_method: hpt, steps_of: modp) continues pi_base for modp's fine-tuning steps, whatever
+    sets them; the same control from scratch gets modp's fine-tuning steps + its pi_base's."""
+    for args in (("quick",), ("paper",), ("quick", 9)):
+        cfg = resolve_method("hpt-equal-steps", *args)[0]
+        want = resolve_method("modp", *args)[0]["train"]["steps"]
+        assert cfg["train"]["steps"] == want and cfg["base_method"] == "hpt" and cfg["policy"] == "hpt", args
+        assert "steps_of" not in cfg, args
+    assert resolve_method("hpt-equal-steps", "quick")[0]["train"]["steps"] == 1000
+    assert resolve_method("hpt-equal-steps", "quick", overrides={"train.steps": "5"})[0]["train"]["steps"] == 5
+    monkeypatch.setenv("MODP_BASELINES", str(tmp_path))
+    (tmp_path / "hpt-scratch.yaml").write_text("method: hpt-scratch\nextends: hpt\nsteps_of: modp\n")
     total = {
         args: sum(resolve_method(m, *args)[0]["train"]["steps"] for m in ("hpt", "modp"))
         for args in (("quick",), ("paper",), ("quick", 9))
     }
     assert total[("quick",)] == 3500 and total[("quick", 9)] == 18
     for args, want in total.items():
-        cfg = resolve_method("hpt-equal-steps", *args)[0]
-        assert cfg["train"]["steps"] == want and cfg["policy"] == "hpt" and "steps_of" not in cfg, args
-    assert resolve_method("hpt-equal-steps", "quick", overrides={"train.steps": "5"})[0]["train"]["steps"] == 10
-    monkeypatch.setenv("MODP_BASELINES", str(tmp_path))
-    (tmp_path / "hpt-on.yaml").write_text("method: hpt-on\nextends: hpt\nbase_method: hpt\nsteps_of: modp\n")
-    for args in (("quick",), ("paper",), ("quick", 9)):
-        assert (
-            resolve_method("hpt-on", *args)[0]["train"]["steps"] == resolve_method("modp", *args)[0]["train"]["steps"]
-        )
-    (tmp_path / "hpt-long.yaml").write_text("method: hpt-long\nextends: hpt\nbase_method: hpt-on\nsteps_of: modp\n")
+        assert resolve_method("hpt-scratch", *args)[0]["train"]["steps"] == want, args
+    assert resolve_method("hpt-scratch", "quick", overrides={"train.steps": "5"})[0]["train"]["steps"] == 10
+    (tmp_path / "hpt-long.yaml").write_text(
+        "method: hpt-long\nextends: hpt\nbase_method: hpt-equal-steps\nsteps_of: modp\n"
+    )
     with pytest.raises(BenchError, match="no more steps") as exc:
         resolve_method("hpt-long", "quick")
     assert exc.value.field == "steps_of"

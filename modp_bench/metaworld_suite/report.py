@@ -245,9 +245,9 @@ def write_markdown(table: dict, path: Path, footer: str) -> None:
         hpt = steps.get(("hpt", mode))
         if (method, mode) not in on_base or not hpt or total == hpt:
             continue
-        peers = [_label(m, md) for (m, md), t in steps.items() if md == mode and t == total and (m, md) not in on_base]
+        peers = [_label(m, md) for (m, md), t in steps.items() if md == mode and t == total and m != method]
         advice = (
-            f"{', '.join(peers)} trained as many steps in one schedule: compare with it"
+            f"{', '.join(peers)} saw as many steps in all: compare with {'it' if len(peers) == 1 else 'them'}"
             if peers
             else "the equal-compute control is `modp-bench run --suite metaworld --method hpt-equal-steps`"
         )
