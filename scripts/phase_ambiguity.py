@@ -27,7 +27,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     grid = load_grid()
     iface = get_interface(args.interface, grid, "--interface")
-    print(f"| cell | episodes with such a step | such steps / all steps |  (tol {args.tol}, jump {args.jump})")
+    print(f"Steps whose observation is within {args.tol} of the step before's while the action changes by more")
+    print(f"than {args.jump} (max over entries), in the `{args.interface}` interface, demonstrations in {args.demos}.")
+    print()
+    print("| cell | episodes with such a step | such steps / all steps |")
     print("|---|---:|---:|")
     for agent, env in grid.parse_cells(args.cells):
         episodes = load_cell_episodes(args.demos, agent, env, grid, iface)
