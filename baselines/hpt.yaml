@@ -19,7 +19,8 @@ model_sizes:
 train:
   steps: 2500
   batch_size: 80          # used only when batch_per_cell is 0: split evenly over the training cells
-  batch_per_cell: 32      # samples per training cell per step (docs/training.md, "Recipe")
+  batch_per_cell: 8       # samples per training cell per step, chosen on selection episodes (docs/training.md,
+                          # "The recipe curve")
   lr: 2.0e-3
   lr_floor: 1.0e-5
   warmup_steps: 100
