@@ -111,6 +111,7 @@ def main(argv: list[str] | None = None) -> int:
         b.plot([r["batch_per_cell"] for r in runs], [r["avg"] for r in runs], "o-")
         b.set(xscale="log", xlabel="samples per cell per step", ylabel=f"success ({args.group})", ylim=(0, 1))
         b.set_xticks([r["batch_per_cell"] for r in runs], [str(r["batch_per_cell"]) for r in runs])
+        b.minorticks_off()
         fig.tight_layout()
         fig.savefig(args.png, dpi=90)
     print(markdown_footer(collect()))
