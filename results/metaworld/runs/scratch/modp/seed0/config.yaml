@@ -1,4 +1,4 @@
-# Resolved config of `modp-bench run --suite metaworld --method modp --seed 0` (method file modp.yaml).
+# Resolved config of `modp-bench run --suite metaworld --method modp --seed 0 --out /work/mw/mwruns` (method file modp.yaml).
 method: modp
 policy: modp
 train_on_test: false
@@ -6,6 +6,7 @@ model_size: default
 train:
   steps: 2000
   batch_size: 168
+  batch_per_cell: 0
   lr: 0.001
   lr_floor: 1.0e-05
   warmup_steps: 100
@@ -109,5 +110,5 @@ demos_per_task:
   drawer-open-v3: 40
   faucet-open-v3: 40
   hand-insert-v3: 40
-demos: /work/main/data/metaworld
+demos: data/metaworld
 device: cpu
