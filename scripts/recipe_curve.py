@@ -75,19 +75,15 @@ def main(argv: list[str] | None = None) -> int:
     )
     cpu = _cpu_times(args.cpu_times)
     cells = list(runs[0]["cells"])
-    cpu_col = " CPU s of the command |" if cpu else ""
-    print(
-        "| samples/cell/step | steps | samples/cell seen | train wall s |" + cpu_col + " train loss "
-        "| val loss | " + " | ".join(cells) + " | average |"
-    )
-    print("|" + "---:|" * (7 + bool(cpu) + len(cells)))
+    header = ["samples/cell/step", "steps", "samples/cell seen", "train wall s"]
+    header += ["CPU s of the command"] * bool(cpu) + ["train loss", "val loss", *cells, "average"]
+    print("| " + " | ".join(header) + " |")
+    print("|" + "---:|" * len(header))
     for r in runs:
-        counts = " | ".join(str(r["cells"][c]["successes_once"]) for c in cells)
-        c = (f" {cpu[r['label']]:.0f} |" if r["label"] in cpu else " – |") if cpu else ""
-        print(
-            f"| {r['batch_per_cell']} | {r['steps']} | {r['batch_per_cell'] * r['steps']} | {r['train_s']:.0f} |"
-            f"{c} {r['loss']:.4f} | {r['val_loss']:.4f} | {counts} | **{r['avg']:.2f}** |"
-        )
+        row = [str(r["batch_per_cell"]), str(r["steps"]), str(r["batch_per_cell"] * r["steps"]), f"{r['train_s']:.0f}"]
+        row += [f"{cpu[r['label']]:.0f}" if r["label"] in cpu else "–"] * bool(cpu)
+        row += [f"{r['loss']:.4f}", f"{r['val_loss']:.4f}", *(str(r["cells"][c]["successes_once"]) for c in cells)]
+        print("| " + " | ".join(row) + f" | **{r['avg']:.2f}** |")
     print()
     seeds = sorted({r["eval_seeds"] for r in runs})
     print(
