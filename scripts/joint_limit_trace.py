@@ -1,0 +1,113 @@
+"""Per episode of one cell: where the object starts relative to the arm's root, whether a finished run's policy
+and the expert succeed, and in how many steps the TCP moved against its command with arm joints at their
+limits: the joint-limit traps of the narrowed Fetch variants (docs/training.md, "Where the recipe stands").
+
+    python scripts/joint_limit_trace.py RUN_DIR --cell a2:e4 [--episodes 30] [--seeds selection]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from modp_bench.evaluate import PolicyActor
+from modp_bench.experts import expert_for
+from modp_bench.experts.base import pose_of, quat2mat
+from modp_bench.grid.config import load_grid
+from modp_bench.grid.make import make_cell_env
+from modp_bench.interface import get_interface
+from modp_bench.pipeline import load_policy_run
+from modp_bench.provenance import collect, markdown_footer
+from modp_bench.seeds import eval_seeds
+
+AT_LIMIT = 0.01  # rad: a joint this close to a bound counts as at it
+
+
+def arm_at_limits(env) -> list[str]:
+    """Names of the arm joints (the EE controller's) within AT_LIMIT of a bound."""
+    u = env.unwrapped
+    ctrl = u.agent.controller.controllers["arm"]
+    idx = ctrl.active_joint_indices.cpu().numpy()
+    q = u.agent.robot.get_qpos()[0].cpu().numpy()[idx]
+    lim = u.agent.robot.get_qlimits()[0].cpu().numpy()[idx]
+    names = [j.name for j in ctrl.joints]
+    near = (q - lim[:, 0] < AT_LIMIT) | (lim[:, 1] - q < AT_LIMIT)
+    return [n.removesuffix("_joint") for n, hit in zip(names, near, strict=True) if hit]
+
+
+def episode(env, actor, seed: int, steps: int) -> tuple[bool, int, set[str]]:
+    """(success_once, steps in which the TCP moved against the commanded translation, the arm joints at a
+    limit in those steps). "Against": the TCP's displacement has a negative dot product with the commanded
+    translation (root frame; Fetch's base stands still in these envs) while that command is at least half of
+    the action bound: the controller cannot follow, the arm folds another way."""
+    obs, _ = env.reset(seed=seed)
+    actor.reset(env, seed)
+    u = env.unwrapped
+    once, against, joints = False, 0, set()
+    for _ in range(steps):
+        action = actor.act(env, obs)
+        before = u.agent.tcp.pose.p[0].cpu().numpy()
+        obs, _, _, _, info = env.step(action)
+        moved = u.agent.tcp.pose.p[0].cpu().numpy() - before
+        rot = pose_of(u.agent.controller.controllers["arm"].root_link)[1]
+        cmd = quat2mat(rot) @ np.asarray(action[:3], dtype=np.float64)
+        if np.linalg.norm(cmd) >= 0.5 and float(np.dot(moved, cmd)) < 0:
+            against += 1
+            joints |= set(arm_at_limits(env))
+        once = once or bool(np.asarray(info["success"]).reshape(-1)[0])
+    return once, against, joints
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run", type=Path, help="a finished run folder with its checkpoint.pt")
+    ap.add_argument("--cell", required=True)
+    ap.add_argument("--episodes", type=int, default=30)
+    ap.add_argument("--seeds", default="selection", help="evaluation | selection")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    grid = load_grid()
+    [(agent, env_id)] = grid.parse_cells(args.cell)
+    policy, normalizers = load_policy_run(args.run, torch.device("cpu"))
+    iface = get_interface("shared", grid)
+    env = make_cell_env(grid, agent, env_id)
+    actors = {
+        "policy": PolicyActor(policy, normalizers, agent, env_id, interface=iface),
+        "expert": expert_for(grid, agent, env_id),
+    }
+    steps = grid.envs[env_id].max_episode_steps
+    print(f"`{args.cell}`, {args.seeds} seeds, policy of {args.run}. *Against*: steps in which the TCP moved")
+    print("against a commanded translation of at least half the action bound, and the arm joints within")
+    print(f"{AT_LIMIT} rad of a bound in those steps.")
+    print()
+    header = ["seed", "object − arm root, x, y (m)"] + ["policy", "against", "joints at a limit"]
+    header += ["expert", "against", "joints at a limit"]
+    print("| " + " | ".join(header) + " |")
+    print("|---:|---|---|---:|---|---|---:|---|")
+    totals = {"policy": [0, 0], "expert": [0, 0]}
+    for seed in eval_seeds(args.episodes, args.seeds):
+        env.reset(seed=seed)
+        u = env.unwrapped
+        obj = pose_of(u.obj)[0] - pose_of(u.agent.controller.controllers["arm"].root_link)[0]
+        row = [str(seed), f"{obj[0]:.3f}, {obj[1]:.3f}"]
+        for name, actor in actors.items():
+            once, against, joints = episode(env, actor, seed, steps)
+            totals[name][0] += int(once)
+            totals[name][1] += int(against > 0)
+            row += ["success" if once else "**fail**", str(against), ", ".join(sorted(joints)) or "-"]
+        print("| " + " | ".join(row) + " |")
+    n = args.episodes
+    print()
+    for name, (ok, trapped) in totals.items():
+        print(f"- {name}: success_once {ok}/{n}; episodes with a step against the command {trapped}/{n}.")
+    print(markdown_footer(collect("python " + " ".join([Path(sys.argv[0]).as_posix(), *sys.argv[1:]]))))
+    env.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
