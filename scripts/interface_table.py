@@ -2,7 +2,8 @@
 
 Each ``--runs LABEL=DIR`` names a runs folder (``<protocol>/<group>/<method>/seed<k>/metrics.json``); every
 complete run in it becomes a row: its interface, the seed set its episodes came from (``selection`` or
-``evaluation``), and per group the average success_once over the held-out cells with the per-cell counts.
+``evaluation``), the commit it ran at, and per group the average success_once over the held-out cells with the
+per-cell counts.
 
     python scripts/interface_table.py --runs per-agent=results/selection/per-agent \\
         --runs shared=results/selection/shared --runs leaderboard=results/runs [--seed 0]
@@ -21,20 +22,21 @@ GROUPS = ("in-domain", "cross-agent", "cross-env", "cross-domain")
 
 
 def table(sources: list[tuple[str, Path]], protocol: str, seed: int) -> list[str]:
-    rows: dict[tuple[str, str, str, str], dict[str, dict]] = {}
+    rows: dict[tuple[str, str, str, str, str], dict[str, dict]] = {}
     for label, root in sources:
         for path in sorted((root / protocol).glob(f"*/*/seed{seed}/metrics.json")):
             m = json.loads(path.read_text())
             if not m.get("complete"):
                 continue
             steps = m.get("train_steps", 0)
-            key = (label, str(m.get("interface") or "-"), str(m.get("eval_seeds", "evaluation")), m["method"])
+            commit = str(m.get("provenance", {}).get("commit") or "-")[:7]
+            key = (label, str(m.get("interface") or "-"), str(m.get("eval_seeds", "evaluation")), m["method"], commit)
             rows.setdefault(key, {})[m["group"]] = {"avg": m["avg_success_once"], "cells": m["cells"], "steps": steps}
     out = [
-        "| runs | interface | episodes | method | " + " | ".join(GROUPS) + " |",
-        "|---|---|---|---|" + "---|" * len(GROUPS),
+        "| runs | interface | episodes | method | commit | " + " | ".join(GROUPS) + " |",
+        "|---|---|---|---|---|" + "---|" * len(GROUPS),
     ]
-    for (label, iface, seeds, method), by_group in sorted(rows.items()):
+    for (label, iface, seeds, method, commit), by_group in sorted(rows.items()):
         cols = []
         for g in GROUPS:
             if g not in by_group:
@@ -43,7 +45,7 @@ def table(sources: list[tuple[str, Path]], protocol: str, seed: int) -> list[str
             r = by_group[g]
             counts = ", ".join(f"{c['successes_once']}" for c in r["cells"].values())
             cols.append(f"**{r['avg']:.2f}** ({counts})")
-        out.append(f"| {label} | {iface} | {seeds} | {method} | " + " | ".join(cols) + " |")
+        out.append(f"| {label} | {iface} | {seeds} | {method} | {commit} | " + " | ".join(cols) + " |")
     return out
 
 
