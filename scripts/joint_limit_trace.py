@@ -1,6 +1,6 @@
 """Per episode of one cell: where the object starts relative to the arm's root, whether a finished run's policy
 and the expert succeed, and in how many steps the TCP moved against its command with arm joints at their
-limits: the joint-limit traps of the narrowed Fetch variants (docs/training.md, "Where the recipe stands").
+limits: the joint-limit traps of the narrowed Fetch variants (docs/training.md, "What limits a2:e4").
 
     python scripts/joint_limit_trace.py RUN_DIR --cell a2:e4 [--episodes 30] [--seeds selection]
 """
@@ -39,27 +39,30 @@ def arm_at_limits(env) -> list[str]:
     return [n.removesuffix("_joint") for n, hit in zip(names, near, strict=True) if hit]
 
 
-def episode(env, actor, seed: int, steps: int) -> tuple[bool, int, set[str]]:
-    """(success_once, steps in which the TCP moved against the commanded translation, the arm joints at a
-    limit in those steps). "Against": the TCP's displacement has a negative dot product with the commanded
-    translation (root frame; Fetch's base stands still in these envs) while that command is at least half of
-    the action bound: the controller cannot follow, the arm folds another way."""
+def episode(env, actor, seed: int, steps: int) -> tuple[np.ndarray, bool, int, set[str]]:
+    """(the object's start position minus the arm root's, success_once, steps in which the TCP moved against the
+    commanded translation, the arm joints at a limit in those steps). "Against": the TCP's displacement has a
+    negative dot product with the commanded translation (root frame; Fetch's base stands still in these envs)
+    while that command is at least half of the action bound: the controller cannot follow, the arm folds
+    another way."""
     obs, _ = env.reset(seed=seed)
     actor.reset(env, seed)
     u = env.unwrapped
+    root_link = u.agent.controller.controllers["arm"].root_link
+    start = pose_of(u.obj)[0] - pose_of(root_link)[0]
     once, against, joints = False, 0, set()
     for _ in range(steps):
         action = actor.act(env, obs)
         before = u.agent.tcp.pose.p[0].cpu().numpy()
         obs, _, _, _, info = env.step(action)
         moved = u.agent.tcp.pose.p[0].cpu().numpy() - before
-        rot = pose_of(u.agent.controller.controllers["arm"].root_link)[1]
+        rot = pose_of(root_link)[1]
         cmd = quat2mat(rot) @ np.asarray(action[:3], dtype=np.float64)
         if np.linalg.norm(cmd) >= 0.5 and float(np.dot(moved, cmd)) < 0:
             against += 1
             joints |= set(arm_at_limits(env))
         once = once or bool(np.asarray(info["success"]).reshape(-1)[0])
-    return once, against, joints
+    return start, once, against, joints
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -90,12 +93,10 @@ def main(argv: list[str] | None = None) -> int:
     print("|---:|---|---|---:|---|---|---:|---|")
     totals = {"policy": [0, 0], "expert": [0, 0]}
     for seed in eval_seeds(args.episodes, args.seeds):
-        env.reset(seed=seed)
-        u = env.unwrapped
-        obj = pose_of(u.obj)[0] - pose_of(u.agent.controller.controllers["arm"].root_link)[0]
-        row = [str(seed), f"{obj[0]:.3f}, {obj[1]:.3f}"]
+        row = [str(seed), ""]
         for name, actor in actors.items():
-            once, against, joints = episode(env, actor, seed, steps)
+            start, once, against, joints = episode(env, actor, seed, steps)
+            row[1] = f"{start[0]:.3f}, {start[1]:.3f}"  # the same start for both actors: the same seed
             totals[name][0] += int(once)
             totals[name][1] += int(against > 0)
             row += ["success" if once else "**fail**", str(against), ", ".join(sorted(joints)) or "-"]
