@@ -1,0 +1,86 @@
+"""Hand a failing episode from a finished run's policy to the expert after K steps: does the expert still succeed
+from the state the policy left? Tells where a policy's failure becomes a dead end (docs/training.md, "What limits
+a2:e4").
+
+    python scripts/handover.py RUN_DIR --cell a2:e4 [--episodes 30] [--seeds selection] [--at 3,6,10,15,30,50]
+
+For each episode in which the policy fails, the episode is replayed with the policy for its first K steps and the
+expert (reset on that state, its phases from the start) for the rest of the time limit; the table marks whether
+each hand-over succeeds. The policy is deterministic, so the first K steps repeat the failed episode's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from modp_bench.evaluate import PolicyActor
+from modp_bench.experts import expert_for
+from modp_bench.grid.config import load_grid
+from modp_bench.grid.make import make_cell_env
+from modp_bench.interface import get_interface
+from modp_bench.pipeline import load_policy_run
+from modp_bench.provenance import collect, markdown_footer
+from modp_bench.seeds import eval_seeds
+
+
+def rollout(env, policy, expert, seed: int, steps: int, hand_at: int) -> bool:
+    """success_once of an episode run by ``policy`` for ``hand_at`` steps and by ``expert`` afterwards."""
+    obs, _ = env.reset(seed=seed)
+    policy.reset(env, seed)
+    once = False
+    for t in range(steps):
+        if t == hand_at:
+            expert.reset(env, seed)
+        action = policy.act(env, obs) if t < hand_at else expert.act(env, obs)
+        obs, _, _, _, info = env.step(action)
+        once = once or bool(np.asarray(info["success"]).reshape(-1)[0])
+    return once
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run", type=Path, help="a finished run folder with its checkpoint.pt")
+    ap.add_argument("--cell", required=True)
+    ap.add_argument("--episodes", type=int, default=30)
+    ap.add_argument("--seeds", default="selection", help="evaluation | selection")
+    ap.add_argument("--at", default="3,6,10,15,30,50", help="hand-over steps, comma-separated")
+    args = ap.parse_args(argv)
+    hand_at = [int(k) for k in args.at.split(",")]
+    torch.set_num_threads(1)
+    grid = load_grid()
+    [(agent, env_id)] = grid.parse_cells(args.cell)
+    steps = grid.envs[env_id].max_episode_steps
+    if any(k < 0 or k >= steps for k in hand_at):
+        raise SystemExit(f"--at: every step must lie in 0..{steps - 1}")
+    net, normalizers = load_policy_run(args.run, torch.device("cpu"))
+    policy = PolicyActor(net, normalizers, agent, env_id, interface=get_interface("shared", grid))
+    expert = expert_for(grid, agent, env_id)
+    env = make_cell_env(grid, agent, env_id)
+    print(f"`{args.cell}`, {args.seeds} seeds, policy of {args.run}: the episodes the policy fails, handed to the")
+    print("expert after K policy steps (S: the expert then succeeds).")
+    print()
+    print("| seed | " + " | ".join(f"K = {k}" for k in hand_at) + " |")
+    print("|---:|" + "---|" * len(hand_at))
+    failed, rescued = 0, [0] * len(hand_at)
+    for seed in eval_seeds(args.episodes, args.seeds):
+        if rollout(env, policy, expert, seed, steps, steps):
+            continue
+        failed += 1
+        row = [rollout(env, policy, expert, seed, steps, k) for k in hand_at]
+        rescued = [r + int(ok) for r, ok in zip(rescued, row, strict=True)]
+        print(f"| {seed} | " + " | ".join("S" if ok else "-" for ok in row) + " |")
+    print()
+    print(f"- policy fails {failed}/{args.episodes}; the expert succeeds after K steps in: ", end="")
+    print(", ".join(f"K = {k}: {r}/{failed}" for k, r in zip(hand_at, rescued, strict=True)) + ".")
+    print(markdown_footer(collect("python " + " ".join([Path(sys.argv[0]).as_posix(), *sys.argv[1:]]))))
+    env.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
