@@ -11,19 +11,12 @@ each hand-over succeeds. The policy is deterministic, so the first K steps repea
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
 import numpy as np
-import torch
+from cell_replay import open_cell, parser
 
-from modp_bench.evaluate import PolicyActor
-from modp_bench.experts import expert_for
-from modp_bench.grid.config import load_grid
-from modp_bench.grid.make import make_cell_env
-from modp_bench.interface import get_interface
-from modp_bench.pipeline import load_policy_run
 from modp_bench.provenance import collect, markdown_footer
 from modp_bench.seeds import eval_seeds
 
@@ -43,24 +36,14 @@ def rollout(env, policy, expert, seed: int, steps: int, hand_at: int) -> bool:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("run", type=Path, help="a finished run folder with its checkpoint.pt")
-    ap.add_argument("--cell", required=True)
-    ap.add_argument("--episodes", type=int, default=30)
-    ap.add_argument("--seeds", default="selection", help="evaluation | selection")
+    ap = parser(__doc__)
     ap.add_argument("--at", default="3,6,10,15,30,50", help="hand-over steps, comma-separated")
     args = ap.parse_args(argv)
     hand_at = [int(k) for k in args.at.split(",")]
-    torch.set_num_threads(1)
-    grid = load_grid()
-    [(agent, env_id)] = grid.parse_cells(args.cell)
-    steps = grid.envs[env_id].max_episode_steps
+    cell = open_cell(args.run, args.cell)
+    env, policy, expert, steps = cell.env, cell.policy, cell.expert, cell.steps
     if any(k < 0 or k >= steps for k in hand_at):
         raise SystemExit(f"--at: every step must lie in 0..{steps - 1}")
-    net, normalizers = load_policy_run(args.run, torch.device("cpu"))
-    policy = PolicyActor(net, normalizers, agent, env_id, interface=get_interface("shared", grid))
-    expert = expert_for(grid, agent, env_id)
-    env = make_cell_env(grid, agent, env_id)
     print(f"`{args.cell}`, {args.seeds} seeds, policy of {args.run}: the episodes the policy fails, handed to the")
     print("expert after K policy steps (S: the expert then succeeds).")
     print()

@@ -7,20 +7,13 @@ limits: the joint-limit traps of the narrowed Fetch variants (docs/training.md, 
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
 import numpy as np
-import torch
+from cell_replay import open_cell, parser
 
-from modp_bench.evaluate import PolicyActor
-from modp_bench.experts import expert_for
 from modp_bench.experts.base import pose_of, quat2mat
-from modp_bench.grid.config import load_grid
-from modp_bench.grid.make import make_cell_env
-from modp_bench.interface import get_interface
-from modp_bench.pipeline import load_policy_run
 from modp_bench.provenance import collect, markdown_footer
 from modp_bench.seeds import eval_seeds
 
@@ -66,23 +59,10 @@ def episode(env, actor, seed: int, steps: int) -> tuple[np.ndarray, bool, int, s
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("run", type=Path, help="a finished run folder with its checkpoint.pt")
-    ap.add_argument("--cell", required=True)
-    ap.add_argument("--episodes", type=int, default=30)
-    ap.add_argument("--seeds", default="selection", help="evaluation | selection")
-    args = ap.parse_args(argv)
-    torch.set_num_threads(1)
-    grid = load_grid()
-    [(agent, env_id)] = grid.parse_cells(args.cell)
-    policy, normalizers = load_policy_run(args.run, torch.device("cpu"))
-    iface = get_interface("shared", grid)
-    env = make_cell_env(grid, agent, env_id)
-    actors = {
-        "policy": PolicyActor(policy, normalizers, agent, env_id, interface=iface),
-        "expert": expert_for(grid, agent, env_id),
-    }
-    steps = grid.envs[env_id].max_episode_steps
+    args = parser(__doc__).parse_args(argv)
+    cell = open_cell(args.run, args.cell)
+    env, steps = cell.env, cell.steps
+    actors = {"policy": cell.policy, "expert": cell.expert}
     print(f"`{args.cell}`, {args.seeds} seeds, policy of {args.run}. *Against*: steps in which the TCP moved")
     print("against a commanded translation of at least half the action bound, and the arm joints within")
     print(f"{AT_LIMIT} rad of a bound in those steps.")
