@@ -11,6 +11,7 @@ from typing import Any
 import torch
 import yaml
 
+from modp_bench.errors import BenchError
 from modp_bench.evaluate import PolicyActor
 from modp_bench.experts import expert_for
 from modp_bench.grid.config import load_grid
@@ -41,12 +42,19 @@ class CellReplay:
 
 
 def open_cell(run: Path, cell: str) -> CellReplay:
-    """The cell's env, the run's policy (through the interface it was trained with) and the cell's expert."""
+    """The cell's env, the run's policy (through the interface it was trained with) and the cell's expert; bad
+    input exits with the one-line error before any episode runs."""
     torch.set_num_threads(1)
-    grid = load_grid()
-    [(agent, env_id)] = grid.parse_cells(cell)
-    net, normalizers = load_policy_run(run, torch.device("cpu"))
-    interface = yaml.safe_load((run / "config.yaml").read_text()).get("interface", "shared")
+    try:
+        grid = load_grid()
+        cells = grid.parse_cells(cell)
+        if len(cells) != 1:
+            raise BenchError(f"one cell, not {len(cells)}", None, "--cell")
+        [(agent, env_id)] = cells
+        net, normalizers = load_policy_run(run, torch.device("cpu"))
+        interface = yaml.safe_load((run / "config.yaml").read_text()).get("interface", "shared")
+    except BenchError as exc:
+        raise SystemExit(f"error: {exc}") from None
     policy = PolicyActor(net, normalizers, agent, env_id, interface=get_interface(interface, grid))
     return CellReplay(
         grid=grid,

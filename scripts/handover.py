@@ -6,7 +6,9 @@ a2:e4").
 
 For each episode in which the policy fails, the episode is replayed with the policy for its first K steps and the
 expert (reset on that state, its phases from the start) for the rest of the time limit; the table marks whether
-each hand-over succeeds. The policy is deterministic, so the first K steps repeat the failed episode's.
+each hand-over succeeds. The policy is deterministic and every replay starts from the same reset, so its first K
+steps follow the failed episode's up to numerical detail (the CPU scene is reused across resets); near a dead end
+that detail can decide a hand-over, so a K close to it is worth running more than once.
 """
 
 from __future__ import annotations
@@ -39,7 +41,10 @@ def main(argv: list[str] | None = None) -> int:
     ap = parser(__doc__)
     ap.add_argument("--at", default="3,6,10,15,30,50", help="hand-over steps, comma-separated")
     args = ap.parse_args(argv)
-    hand_at = [int(k) for k in args.at.split(",")]
+    try:
+        hand_at = [int(k) for k in args.at.split(",")]
+    except ValueError:
+        raise SystemExit(f"--at: steps must be integers, comma-separated (got {args.at!r})") from None
     cell = open_cell(args.run, args.cell)
     env, policy, expert, steps = cell.env, cell.policy, cell.expert, cell.steps
     if any(k < 0 or k >= steps for k in hand_at):
