@@ -30,6 +30,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from .data.normalize import Normalizers
+from .experts.core import flag
 from .grid.config import Grid, cell_key
 from .seeds import eval_seeds
 
@@ -43,12 +44,6 @@ class Actor(Protocol):
     def reset(self, env: Any, seed: int) -> None: ...
 
     def act(self, env: Any, obs: Any) -> np.ndarray: ...
-
-
-def _flag(x: Any) -> bool:
-    if hasattr(x, "detach"):
-        x = x.detach().cpu().numpy()
-    return bool(np.asarray(x).reshape(-1)[0])
 
 
 class PolicyActor:
@@ -136,9 +131,9 @@ def run_eval_episode(
         obs, _, terminated, truncated, info = env.step(action)
         sim_s += time.perf_counter() - t
         steps += 1
-        success = _flag(info["success"])
+        success = flag(info["success"])
         once = once or success
-        if (once and stop_at_success) or _flag(truncated) or (_flag(terminated) and not success):
+        if (once and stop_at_success) or flag(truncated) or (flag(terminated) and not success):
             break
     return {"seed": seed, "success_once": once, "success_at_end": success, "steps": steps, "sim_s": sim_s}
 
@@ -184,9 +179,9 @@ def run_lockstep(
             slot.obs, _, terminated, truncated, info = slot.env.step(action)
             slot.sim_s += time.perf_counter() - t
             slot.steps += 1
-            slot.success = _flag(info["success"])
+            slot.success = flag(info["success"])
             slot.once = slot.once or slot.success
-            end = (slot.once and stop_at_success) or _flag(truncated) or (_flag(terminated) and not slot.success)
+            end = (slot.once and stop_at_success) or flag(truncated) or (flag(terminated) and not slot.success)
             if end or slot.steps >= max_steps:
                 results[slot.seed] = {
                     "seed": slot.seed,

@@ -13,12 +13,9 @@ that detail can decide a hand-over, so a K close to it is worth running more tha
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
-import numpy as np
 from cell_replay import open_cell, parser
 
+from modp_bench.experts.core import flag
 from modp_bench.provenance import collect, markdown_footer
 from modp_bench.seeds import eval_seeds
 
@@ -33,7 +30,7 @@ def rollout(env, policy, expert, seed: int, steps: int, hand_at: int) -> bool:
             expert.reset(env, seed)
         action = policy.act(env, obs) if t < hand_at else expert.act(env, obs)
         obs, _, _, _, info = env.step(action)
-        once = once or bool(np.asarray(info["success"]).reshape(-1)[0])
+        once = once or flag(info["success"])
     return once
 
 
@@ -65,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     print()
     print(f"- policy fails {failed}/{args.episodes}; the expert succeeds after K steps in: ", end="")
     print(", ".join(f"K = {k}: {r}/{failed}" for k, r in zip(hand_at, rescued, strict=True)) + ".")
-    print(markdown_footer(collect("python " + " ".join([Path(sys.argv[0]).as_posix(), *sys.argv[1:]]))))
+    print(markdown_footer(collect()))
     env.close()
     return 0
 

@@ -7,13 +7,11 @@ limits: the joint-limit traps of the narrowed Fetch variants (docs/training.md, 
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 from cell_replay import open_cell, parser
 
 from modp_bench.experts.base import pose_of, quat2mat
+from modp_bench.experts.core import flag
 from modp_bench.provenance import collect, markdown_footer
 from modp_bench.seeds import eval_seeds
 
@@ -54,7 +52,7 @@ def episode(env, actor, seed: int, steps: int) -> tuple[np.ndarray, bool, int, s
         if np.linalg.norm(cmd) >= 0.5 and float(np.dot(moved, cmd)) < 0:
             against += 1
             joints |= set(arm_at_limits(env))
-        once = once or bool(np.asarray(info["success"]).reshape(-1)[0])
+        once = once or flag(info["success"])
     return start, once, against, joints
 
 
@@ -85,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     print()
     for name, (ok, trapped) in totals.items():
         print(f"- {name}: success_once {ok}/{n}; episodes with a step against the command {trapped}/{n}.")
-    print(markdown_footer(collect("python " + " ".join([Path(sys.argv[0]).as_posix(), *sys.argv[1:]]))))
+    print(markdown_footer(collect()))
     env.close()
     return 0
 

@@ -86,7 +86,8 @@ class EpisodeResult:
     actions: list[np.ndarray] = field(default_factory=list)
 
 
-def _flag(x: Any) -> bool:
+def flag(x: Any) -> bool:
+    """The first element of a ManiSkill ``info`` entry or terminal flag (tensor or array) as a bool."""
     if hasattr(x, "detach"):
         x = x.detach().cpu().numpy()
     return bool(np.asarray(x).reshape(-1)[0])
@@ -116,8 +117,8 @@ def run_episode(
         steps += 1
         if on_step is not None:
             on_step(steps)
-        success = success or _flag(info["success"])
-        if (success and stop_at_success) or _flag(truncated) or (_flag(terminated) and not success):
+        success = success or flag(info["success"])
+        if (success and stop_at_success) or flag(truncated) or (flag(terminated) and not success):
             break
     wall = time.perf_counter() - t0
     return EpisodeResult(seed=seed, success=success, steps=steps, wall_s=wall, expert_s=expert_s, actions=actions)
