@@ -10,12 +10,10 @@ the action bounds) is drawn from numpy default_rng(0) per cell and sigma.
 from __future__ import annotations
 
 import argparse
-import sys
-from pathlib import Path
 
 import numpy as np
 
-from modp_bench.experts import expert_for
+from modp_bench.experts import Expert, expert_for, run_episode
 from modp_bench.grid.config import load_grid
 from modp_bench.grid.make import make_cell_env
 from modp_bench.provenance import collect, markdown_footer
@@ -24,20 +22,26 @@ from modp_bench.seeds import eval_seeds
 ARM = 6  # the arm's delta-pose numbers lead every action of the grid's control mode
 
 
-def noisy_successes(env, expert, seeds: range, steps: int, sigma: float) -> int:
-    rng = np.random.default_rng(0)
-    ok = 0
-    for seed in seeds:
-        obs, _ = env.reset(seed=seed)
-        expert.reset(env, seed)
-        once = False
-        for _ in range(steps):
-            action = np.asarray(expert.act(env, obs), dtype=np.float32).copy()
-            action[:ARM] = np.clip(action[:ARM] + rng.normal(0.0, sigma, ARM), -1.0, 1.0)
-            obs, _, _, _, info = env.step(action)
-            once = once or bool(np.asarray(info["success"]).reshape(-1)[0])
-        ok += int(once)
-    return ok
+class NoisyExpert(Expert):
+    """``expert`` with Gaussian noise of standard deviation ``sigma`` added to its arm action every step."""
+
+    def __init__(self, expert: Expert, sigma: float, rng: np.random.Generator) -> None:
+        self.expert, self.sigma, self.rng = expert, sigma, rng
+
+    def reset(self, env, seed: int | None = None) -> None:
+        self.expert.reset(env, seed)
+
+    def act(self, env, obs=None) -> np.ndarray:
+        action = np.asarray(self.expert.act(env, obs), dtype=np.float32).copy()
+        action[:ARM] = np.clip(action[:ARM] + self.rng.normal(0.0, self.sigma, ARM), -1.0, 1.0)
+        return action
+
+
+def noisy_successes(env, expert: Expert, seeds: range, sigma: float) -> int:
+    """success_once over ``seeds``; each episode runs to the time limit, so every episode draws the same amount
+    of noise whatever the outcome."""
+    noisy = NoisyExpert(expert, sigma, np.random.default_rng(0))
+    return sum(run_episode(env, noisy, seed, stop_at_success=False).success for seed in seeds)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -58,11 +62,10 @@ def main(argv: list[str] | None = None) -> int:
     for agent, env_id in cells:
         env = make_cell_env(grid, agent, env_id)
         expert = expert_for(grid, agent, env_id)
-        steps = grid.envs[env_id].max_episode_steps
-        row = [noisy_successes(env, expert, seeds, steps, s) for s in sigmas]
+        row = [noisy_successes(env, expert, seeds, s) for s in sigmas]
         print(f"| {agent}:{env_id} | " + " | ".join(f"{k}/{args.episodes}" for k in row) + " |", flush=True)
         env.close()
-    print(markdown_footer(collect("python " + " ".join([Path(sys.argv[0]).as_posix(), *sys.argv[1:]]))))
+    print(markdown_footer(collect()))
     return 0
 
 
