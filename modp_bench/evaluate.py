@@ -10,8 +10,10 @@ Per episode we record ``success_once`` (success at any step; primary, as HPT/MoD
 terminates without success), so ``success_at_end`` means "still successful at the end"; with
 ``stop_at_success`` it stops at the first success like the expert runner, and then both figures coincide.
 
-A policy executes the first action of each predicted chunk every step (HPT), de-normalised with the agent's
-action normaliser fitted on the training cells.
+A policy predicts a chunk of actions every step and executes its first action (``eval.chunk_execution: first``,
+HPT's open-loop horizon of 1), or ACT's temporal ensemble of every chunk that covers the current step
+(``ensemble``, :class:`TemporalEnsemble`), de-normalised with the agent's action normaliser fitted on the
+training cells.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from .seeds import eval_seeds
 
 Cell = tuple[str, str]
 EVAL_PARTIAL = "eval_cells.json"
+CHUNK_EXECUTION = ("first", "ensemble")
 
 
 class Actor(Protocol):
@@ -46,9 +49,28 @@ class Actor(Protocol):
     def act(self, env: Any, obs: Any) -> np.ndarray: ...
 
 
+class TemporalEnsemble:
+    """ACT's temporal ensembling (Zhao et al., RSS 2023) for one episode: the action for step t is the weighted
+    mean of the predictions for t in the chunks predicted at steps t-H+1 .. t, weight exp(-decay * i) with i = 0
+    the oldest (ACT's ordering; its decay 0.01 weighs them almost alike, a negative decay weighs the newest
+    most). Works on normalised chunks ``[H, A]``."""
+
+    def __init__(self, decay: float) -> None:
+        self.decay = decay
+        self.chunks: list[torch.Tensor] = []  # oldest first
+
+    def __call__(self, chunk: torch.Tensor) -> torch.Tensor:
+        self.chunks = [*self.chunks, chunk][-chunk.shape[0] :]
+        n = len(self.chunks)
+        preds = torch.stack([c[n - 1 - i] for i, c in enumerate(self.chunks)])
+        w = torch.exp(-self.decay * torch.arange(n, dtype=preds.dtype))
+        return (preds * w[:, None]).sum(0) / w.sum()
+
+
 class PolicyActor:
     """Runs a policy (docs/architecture.md, "Policies") in one cell, for every suite: normalise the agent and env
-    observations, take the first action of the predicted chunk, de-normalise and decode it (:meth:`act_arrays`).
+    observations, execute the predicted chunks (``chunk_execution``: ``first`` action, or the temporal
+    ``ensemble`` per env episode), de-normalise and decode it (:meth:`act_arrays`).
     On the grid it also splits the observation (through ``interface``, :mod:`modp_bench.interface`) and clips
     the action to the action space (:meth:`act_batch`, the lockstep harness's call)."""
 
@@ -62,8 +84,14 @@ class PolicyActor:
         record: list | None = None,
         record_cap: int = 2000,
         interface: Any = None,
+        chunk_execution: str = "first",
+        ensemble_decay: float = 0.01,
     ) -> None:
         normalizers.check(agent, env)
+        if chunk_execution not in CHUNK_EXECUTION:
+            raise ValueError(f"chunk_execution {chunk_execution!r} not one of {', '.join(CHUNK_EXECUTION)}")
+        self.chunk_execution, self.ensemble_decay = chunk_execution, ensemble_decay
+        self.ensembles: dict[Any, TemporalEnsemble] = {}
         self.interface = interface
         self.policy, self.agent, self.env = policy.eval(), agent, env
         self.device = torch.device(device)
@@ -88,29 +116,42 @@ class PolicyActor:
         space = env.action_space
         self.low = np.asarray(space.low, np.float32).reshape(-1)
         self.high = np.asarray(space.high, np.float32).reshape(-1)
+        self.start_episode(id(env))
+
+    def start_episode(self, key: Any) -> None:
+        """A new episode for the env identified by ``key`` (its chunks so far are forgotten)."""
+        self.ensembles[key] = TemporalEnsemble(self.ensemble_decay)
 
     def act(self, env: Any, obs: Any) -> np.ndarray:
-        return self.act_batch([obs])[0]
+        return self.act_batch([obs], [env])[0]
 
     @torch.inference_mode()
-    def act_arrays(self, agent_obs: np.ndarray, env_obs: np.ndarray) -> np.ndarray:
+    def act_arrays(self, agent_obs: np.ndarray, env_obs: np.ndarray, keys: Sequence[Any] | None = None) -> np.ndarray:
         """``[B, agent dims]``, ``[B, env dims]`` raw observations -> ``[B, action dims]`` actions in the env's
-        units (decoded by the interface, not clipped)."""
+        units (decoded by the interface, not clipped). ``keys`` name each row's episode (:meth:`start_episode`),
+        required under ``ensemble``."""
         a = self.na.normalize(torch.from_numpy(np.asarray(agent_obs, np.float32)).to(self.device))
         e = self.ne.normalize(torch.from_numpy(np.asarray(env_obs, np.float32)).to(self.device))
         if self.record is not None and self.record_left > 0:
             self.record.append((self.agent, self.env, a[: self.record_left].cpu(), e[: self.record_left].cpu()))
             self.record_left -= min(self.record_left, a.shape[0])
-        chunk = self.policy(a, e, self.agent, self.env)  # [B, H, A] normalised
-        actions = self.nact.denormalize(chunk[:, 0].float().cpu()).numpy()
+        chunk = self.policy(a, e, self.agent, self.env).float().cpu()  # [B, H, A] normalised
+        if self.chunk_execution == "first":
+            step = chunk[:, 0]
+        else:
+            if keys is None or len(keys) != chunk.shape[0]:
+                raise ValueError("chunk_execution 'ensemble' needs one episode key per row")
+            step = torch.stack([self.ensembles[k](c) for k, c in zip(keys, chunk, strict=True)])
+        actions = self.nact.denormalize(step).numpy()
         if self.interface is not None:
             actions = self.interface.decode_actions(actions, self.agent)
         return actions
 
-    def act_batch(self, observations: list[Any]) -> list[np.ndarray]:
+    def act_batch(self, observations: list[Any], envs: list[Any]) -> list[np.ndarray]:
         """One policy call for several envs of this cell (the harness steps them in lockstep)."""
         parts = [self.split_obs(o) for o in observations]
-        actions = self.act_arrays(np.stack([p[0] for p in parts]), np.stack([p[1] for p in parts]))
+        keys = [id(env) for env in envs]
+        actions = self.act_arrays(np.stack([p[0] for p in parts]), np.stack([p[1] for p in parts]), keys)
         return list(np.clip(actions, self.low, self.high).astype(np.float32))
 
 
@@ -173,7 +214,7 @@ def run_lockstep(
         start(slot)
     while any(s.seed is not None for s in slots):
         active = [s for s in slots if s.seed is not None]
-        actions = actor.act_batch([s.obs for s in active])
+        actions = actor.act_batch([s.obs for s in active], [s.env for s in active])
         for slot, action in zip(active, actions, strict=True):
             t = time.perf_counter()
             slot.obs, _, terminated, truncated, info = slot.env.step(action)

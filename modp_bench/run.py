@@ -85,13 +85,25 @@ def policy_actor_factory(
     device: torch.device,
     record: list | None = None,
     interface: Any = None,
+    chunk_execution: str = "first",
+    ensemble_decay: float = 0.01,
 ):
     """Actors for :func:`evaluate`; with ``record``, each appends the normalised inputs it sees (capped)."""
     from .evaluate import PolicyActor
 
     def make(agent: str, env: str):
         try:
-            return PolicyActor(policy, normalizers, agent, env, device, record=record, interface=interface)
+            return PolicyActor(
+                policy,
+                normalizers,
+                agent,
+                env,
+                device,
+                record=record,
+                interface=interface,
+                chunk_execution=chunk_execution,
+                ensemble_decay=ensemble_decay,
+            )
         except KeyError as exc:
             raise BenchError(str(exc.args[0]), None, f"cell {cell_key(agent, env)}") from None
 
@@ -206,7 +218,9 @@ def run_cmd(
             cfg, method_file, split, grid, demos, run_dir, dev, out, console, progress, base_args, interface
         )
         record = [] if hasattr(policy, "diagnostics") else None
-        make_actor = policy_actor_factory(policy, normalizers, dev, record, interface)
+        make_actor = policy_actor_factory(
+            policy, normalizers, dev, record, interface, ev.chunk_execution, ev.ensemble_decay
+        )
         train_steps = int(cfg["train"]["steps"])
 
     from .evaluate import evaluate, results_table

@@ -7,6 +7,7 @@ anything is written (docs/training.md, "Method files").
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, TypeVar
@@ -53,8 +54,16 @@ class EvalConfig:
     stop_at_success: bool = False
     parallel_envs: int = 1  # envs of a cell stepped in lockstep (policies; the experts run one)
     cells: str = "all"  # or a subset of the split's test cells, e.g. a4:e5
+    chunk_execution: str = "first"  # first | ensemble: how a policy's action chunks are executed (evaluate.py)
+    ensemble_decay: float = 0.01  # ACT's weight decay of the temporal ensemble (< 0: the newest weighs most)
 
     def check(self, file: Path | str | None) -> None:
+        from .evaluate import CHUNK_EXECUTION
+
+        if self.chunk_execution not in CHUNK_EXECUTION:
+            raise BenchError(f"expected one of {', '.join(CHUNK_EXECUTION)}", file, "eval.chunk_execution")
+        if not math.isfinite(self.ensemble_decay):
+            raise BenchError("must be a finite number", file, "eval.ensemble_decay")
         if self.episodes < 1:
             raise BenchError("must be at least 1", file, "eval.episodes")
         if self.seeds not in SEED_SETS:
