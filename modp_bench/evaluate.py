@@ -63,7 +63,8 @@ class TemporalEnsemble:
         self.chunks = [*self.chunks, chunk][-chunk.shape[0] :]
         n = len(self.chunks)
         preds = torch.stack([c[n - 1 - i] for i, c in enumerate(self.chunks)])
-        w = torch.exp(-self.decay * torch.arange(n, dtype=preds.dtype))
+        logw = -self.decay * torch.arange(n, dtype=preds.dtype)
+        w = torch.exp(logw - logw.max())  # shifted: the same weights, no overflow for a large negative decay
         return (preds * w[:, None]).sum(0) / w.sum()
 
 

@@ -131,6 +131,8 @@ def test_a_control_mode_the_robot_lacks_is_one_line(tmp_path: Path) -> None:
         ("eval.episodes=0", "eval.episodes"),
         ("eval.parallel_envs=0", "eval.parallel_envs"),
         ("eval.stop_at_success=3", "eval.stop_at_success"),
+        ("eval.chunk_execution=last", "eval.chunk_execution"),
+        ("eval.ensemble_decay=nan", "eval.ensemble_decay"),
         ("data.val_episodes=-1", "data.val_episodes"),
     ],
 )
