@@ -202,6 +202,7 @@ def train_policy(
     where the method has one) and train it in ``run_dir`` (resuming its checkpoint); returns the policy, the
     normalisers and :func:`train_summary`. ``make_on_log(policy, dataset)`` gives the trainer's ``on_log`` hook."""
     from .data.dataset import ChunkDataset
+    from .data.store import demos_fingerprint
     from .sections import DataConfig, typed_section
     from .train import TrainConfig, train
 
@@ -232,7 +233,7 @@ def train_policy(
         description=f"train {cfg['method']}",
         on_log=make_on_log(policy, dataset) if make_on_log is not None else None,
     )
-    return policy, dataset.normalizers, train_summary(res, console)
+    return policy, dataset.normalizers, {**train_summary(res, console), "demos_sha256": demos_fingerprint(episodes)}
 
 
 def base_run(
@@ -309,7 +310,10 @@ def metrics_tail(
             **({"trained_in": train_info["trained_in"]} if train_info.get("trained_in") else {}),
             "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
         },
-        "provenance": provenance.collect(),
+        "provenance": {
+            **provenance.collect(),
+            **({"demos_sha256": train_info["demos_sha256"]} if train_info.get("demos_sha256") else {}),
+        },
         "complete": True,
     }
 

@@ -244,6 +244,7 @@ def test_tiny_end_to_end_run_resume_and_expert(tiny, tmp_path: Path) -> None:
     assert m["avg_success_once"] == c["success_once"]
     assert m["timing"]["train_s"] > 0 and m["timing"]["eval_s"] > 0 and m["timing"]["samples_per_s"] > 0
     assert {"command", "commit", "versions", "machine"} <= set(m["provenance"])
+    assert len(m["provenance"]["demos_sha256"]) == 64
     assert m["grid_hash"] == load_grid(tiny["grid"]).hash() and len(m["split_hash"]) == 12
     cfg = yaml.safe_load((run_a / "config.yaml").read_text())
     assert cfg["train"]["steps"] == 6 and cfg["split"]["test"] == ["a5:e5"]

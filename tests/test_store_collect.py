@@ -364,3 +364,17 @@ def test_raw_probe_replays_evenly_spaced_episodes_up_to_the_minimum_steps():
     assert [s for s, _ in probe_episodes(eps(50, 400))] == [0, 49]  # long episodes: two are enough
     assert [s for s, _ in probe_episodes(eps(3, 20))] == [0, 1, 2]  # fewer steps than the minimum: all
     assert [s for s, _ in probe_episodes(eps(1, 20))] == [0]
+
+
+def test_demos_fingerprint_follows_the_actions_and_seeds_not_the_dict_order():
+    from modp_bench.data.store import Episode, demos_fingerprint
+
+    def ep(seed: int, a: float) -> Episode:
+        return Episode(np.zeros((3, 2)), np.zeros((3, 1)), np.full((3, 7), a, np.float32), seed, True)
+
+    base = {("a1", "e4"): [ep(0, 0.1), ep(1, 0.2)], ("a5", "e5"): [ep(0, 0.3)]}
+    fp = demos_fingerprint(base)
+    assert len(fp) == 64 and fp == demos_fingerprint(dict(reversed(list(base.items()))))
+    moved = {**base, ("a5", "e5"): [ep(0, 0.3 + 1e-6)]}
+    reseeded = {**base, ("a5", "e5"): [ep(7, 0.3)]}
+    assert len({fp, demos_fingerprint(moved), demos_fingerprint(reseeded)}) == 3

@@ -250,6 +250,20 @@ def read_cell_meta(demos_dir: str | Path, agent: str, env: str, grid: Grid | Non
     return check_meta(_load_json(paths.json), paths.json, grid, agent, env)
 
 
+def demos_fingerprint(episodes: dict[tuple[str, str], list[Episode]]) -> str:
+    """SHA-256 of the demonstrations a run trains on: per cell (sorted), its key and each episode's seed and raw
+    actions. Two collections of the same cells differ here when the simulator gave them different trajectories."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for agent, env in sorted(episodes):
+        h.update(cell_key(agent, env).encode())
+        for ep in episodes[(agent, env)]:
+            h.update(np.int64(ep.seed).tobytes())
+            h.update(np.ascontiguousarray(ep.actions, dtype=np.float32).tobytes())
+    return h.hexdigest()
+
+
 def load_cell_episodes(
     demos_dir: str | Path, agent: str, env: str, grid: Grid | None = None, interface: Any = None
 ) -> list[Episode]:

@@ -1,0 +1,43 @@
+"""Fingerprints of a demonstration folder, per cell and for all of its cells together: the ``demos_sha256`` a
+run trained on every cell of DEMOS records in its metrics.json (docs/architecture.md, "Run folders"). Two
+collections differ in exactly the cells whose lines differ (docs/training.md, "Collections").
+
+    python scripts/demos_fingerprint.py [DEMOS] [--cells all]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from modp_bench.data.store import demos_fingerprint, load_cell_episodes
+from modp_bench.errors import BenchError
+from modp_bench.grid.config import cell_key, load_grid
+from modp_bench.provenance import collect, markdown_footer
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("demos", type=Path, nargs="?", default=Path("data/demos"))
+    ap.add_argument("--cells", default="all", help="all, or a1:e4,a2:e4,...")
+    args = ap.parse_args(argv)
+    try:
+        grid = load_grid()
+        cells = grid.parse_cells(args.cells)
+        episodes = {c: load_cell_episodes(args.demos, c[0], c[1], grid) for c in cells}
+    except BenchError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    lines = [f"Demonstrations in {args.demos}: SHA-256 of each cell's episode seeds and raw actions.", ""]
+    lines += ["| cell | episodes | steps | sha256 |", "|---|---:|---:|---|"]
+    for c, eps in episodes.items():
+        steps = sum(len(e.actions) for e in eps)
+        lines.append(f"| {cell_key(*c)} | {len(eps)} | {steps} | `{demos_fingerprint({c: eps})}` |")
+    lines += ["", f"All {len(episodes)} cells together: `{demos_fingerprint(episodes)}`", ""]
+    print("\n".join(lines) + markdown_footer(collect()))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
