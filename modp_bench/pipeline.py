@@ -21,7 +21,7 @@ from rich.console import Console
 from . import provenance
 from .data.normalize import Normalizers
 from .errors import BenchError
-from .run_folder import complete_metrics
+from .run_folder import complete_metrics, demos_differ
 
 
 def resolve_device(device: str) -> torch.device:
@@ -165,12 +165,33 @@ def continue_base(policy: torch.nn.Module, base: torch.nn.Module, method_file: P
         ) from None
 
 
-def checkpoint_extra(cfg: dict[str, Any], dims: tuple[dict, dict, dict], sharing: dict | None = None) -> dict[str, Any]:
-    """What a checkpoint keeps besides the weights so that :func:`load_policy_run` can rebuild the policy."""
+def checkpoint_extra(
+    cfg: dict[str, Any], dims: tuple[dict, dict, dict], sharing: dict | None = None, demos: dict | None = None
+) -> dict[str, Any]:
+    """What a checkpoint keeps besides the weights so that :func:`load_policy_run` can rebuild the policy, and
+    the fingerprints of the demonstrations it is trained on (``demos``, checked on resume)."""
     extra = {"model": dict(cfg["model"]), "dims": [dict(d) for d in dims], "policy": cfg["policy"]}
     if sharing is not None:
         extra["sharing"] = sharing
+    if demos is not None:
+        extra["demos"] = dict(demos)
     return extra
+
+
+def check_resumed_demos(run_dir: Path, demos: dict[str, str]) -> None:
+    """Refuse to resume a checkpoint trained on other demonstrations than ``demos``: its policy would be a
+    mixture of two collections that no metrics.json could name."""
+    from .train import CHECKPOINT
+
+    differ = demos_differ(run_dir, demos)
+    if differ:
+        path = Path(run_dir) / CHECKPOINT
+        raise BenchError(
+            f"trained on other demonstrations in {len(differ)} cell(s) ({', '.join(differ)}) than the ones given "
+            "now; restore those demonstrations or use another --out",
+            path,
+            "extra.demos",
+        )
 
 
 def train_summary(res: Any, console: Console) -> dict[str, Any]:
@@ -202,13 +223,15 @@ def train_policy(
     where the method has one) and train it in ``run_dir`` (resuming its checkpoint); returns the policy, the
     normalisers and :func:`train_summary`. ``make_on_log(policy, dataset)`` gives the trainer's ``on_log`` hook."""
     from .data.dataset import ChunkDataset
-    from .data.store import demos_fingerprint
+    from .data.store import cell_fingerprints
     from .sections import DataConfig, typed_section
     from .train import TrainConfig, train
 
     train_cfg = TrainConfig.from_dict(cfg["train"], str(method_file))
     val_episodes = typed_section(DataConfig, cfg.get("data"), method_file, "data").val_episodes
     base_policy, base_norm = base if base is not None else (None, None)
+    demos = cell_fingerprints(episodes)
+    check_resumed_demos(run_dir, demos)
     dataset = ChunkDataset(episodes, int(cfg["model"]["horizon"]), val_episodes, base_norm, interface)
     dims = dataset.dims()
     sharing = dataset.sharing()
@@ -227,13 +250,13 @@ def train_policy(
         train_cfg,
         run_dir,
         device=device,
-        extra_state=checkpoint_extra(cfg, dims, sharing),
+        extra_state=checkpoint_extra(cfg, dims, sharing, demos),
         progress=progress,
         console=console,
         description=f"train {cfg['method']}",
         on_log=make_on_log(policy, dataset) if make_on_log is not None else None,
     )
-    return policy, dataset.normalizers, {**train_summary(res, console), "demos_sha256": demos_fingerprint(episodes)}
+    return policy, dataset.normalizers, {**train_summary(res, console), "demos": demos}
 
 
 def base_run(
@@ -312,7 +335,7 @@ def metrics_tail(
         },
         "provenance": {
             **provenance.collect(),
-            **({"demos_sha256": train_info["demos_sha256"]} if train_info.get("demos_sha256") else {}),
+            **({"demos": train_info["demos"]} if train_info.get("demos") else {}),
         },
         "complete": True,
     }

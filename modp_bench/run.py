@@ -18,6 +18,7 @@ import torch
 from rich.console import Console
 
 from .data.normalize import Normalizers
+from .data.store import cell_fingerprints
 from .errors import BenchError
 from .grid.config import Grid, cell_key, load_grid
 from .methods import check_config, resolve_method
@@ -273,7 +274,7 @@ def _train_policy(
     method names one."""
     episodes = load_demos(demos, training_cells(cfg, split), grid, base_args["grid_path"], interface)
     base = _base_run(cfg, demos, out, console, progress, base_args) if cfg.get("base_method") else None
-    sibling = reuse_training(run_dir, cfg, console)
+    sibling = reuse_training(run_dir, cfg, console, cell_fingerprints(episodes))
     policy, normalizers, info = train_policy(
         cfg, method_file, episodes, base, run_dir, dev, console, progress, interface
     )

@@ -135,15 +135,38 @@ def trained_sibling(run_dir: Path, cfg: dict[str, Any]) -> Path | None:
     return None
 
 
-def reuse_training(run_dir: Path, cfg: dict[str, Any], console: Console) -> Path | None:
+def demos_differ(run_dir: Path, demos: dict[str, str]) -> list[str]:
+    """The cells whose demonstrations differ between ``run_dir``'s checkpoint and ``demos`` (per-cell
+    fingerprints); empty without a checkpoint or for one that records none."""
+    from .train import CHECKPOINT, load_checkpoint
+
+    path = Path(run_dir) / CHECKPOINT
+    if not path.is_file():
+        return []
+    trained = (load_checkpoint(path).get("extra") or {}).get("demos")
+    if not isinstance(trained, dict):
+        return []
+    return sorted(c for c in set(trained) | set(demos) if trained.get(c) != demos.get(c))
+
+
+def reuse_training(
+    run_dir: Path, cfg: dict[str, Any], console: Console, demos: dict[str, str] | None = None
+) -> Path | None:
     """Before a run trains: copy a :func:`trained_sibling`'s checkpoint and training log into ``run_dir`` (the
-    trainer then finds its training complete), announced; returns the sibling, or None when there is none or
-    ``run_dir`` has a checkpoint of its own already."""
+    trainer then finds its training complete), announced; returns the sibling, or None when there is none,
+    ``run_dir`` has a checkpoint of its own already, or the sibling trained on other demonstrations than
+    ``demos`` (per-cell fingerprints; then this run trains its own)."""
     run_dir = Path(run_dir)
     if (run_dir / _TRAINING_FILES[0]).exists():
         return None
     sibling = trained_sibling(run_dir, cfg)
     if sibling is None:
+        return None
+    differ = demos_differ(sibling, demos) if demos is not None else []
+    if differ:
+        console.print(
+            f"not reusing {sibling}: it trained on other demonstrations in {len(differ)} cell(s) ({', '.join(differ)})"
+        )
         return None
     run_dir.mkdir(parents=True, exist_ok=True)
     for name in reversed(_TRAINING_FILES):  # the checkpoint last: its presence means the copy is whole

@@ -1,5 +1,5 @@
-"""Fingerprints of a demonstration folder, per cell and for all of its cells together: the ``demos_sha256`` a
-run trained on every cell of DEMOS records in its metrics.json (docs/architecture.md, "Run folders"). Two
+"""Fingerprints of a demonstration folder, per cell (as a run trained on the cell records them in its
+metrics.json, ``provenance.demos``; docs/architecture.md, "Run folders") and for all of its cells together. Two
 collections differ in exactly the cells whose lines differ (docs/training.md, "Collections").
 
     python scripts/demos_fingerprint.py [DEMOS] [--cells all]
@@ -11,7 +11,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from modp_bench.data.store import demos_fingerprint, load_cell_episodes
+from modp_bench.data.store import cell_fingerprints, demos_fingerprint, load_cell_episodes
 from modp_bench.errors import BenchError
 from modp_bench.grid.config import cell_key, load_grid
 from modp_bench.provenance import collect, markdown_footer
@@ -29,12 +29,13 @@ def main(argv: list[str] | None = None) -> int:
     except BenchError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    lines = [f"Demonstrations in {args.demos}: SHA-256 of each cell's episode seeds and raw actions.", ""]
-    lines += ["| cell | episodes | steps | sha256 |", "|---|---:|---:|---|"]
+    per_cell = cell_fingerprints(episodes)
+    lines = [f"Demonstrations in {args.demos}: SHA-256 of each cell's episode seeds and raw actions, first 16 hex.", ""]
+    lines += ["| cell | episodes | steps | fingerprint |", "|---|---:|---:|---|"]
     for c, eps in episodes.items():
         steps = sum(len(e.actions) for e in eps)
-        lines.append(f"| {cell_key(*c)} | {len(eps)} | {steps} | `{demos_fingerprint({c: eps})}` |")
-    lines += ["", f"All {len(episodes)} cells together: `{demos_fingerprint(episodes)}`", ""]
+        lines.append(f"| {cell_key(*c)} | {len(eps)} | {steps} | `{per_cell[cell_key(*c)]}` |")
+    lines += ["", f"All {len(episodes)} cells together (SHA-256): `{demos_fingerprint(episodes)}`", ""]
     print("\n".join(lines) + markdown_footer(collect()))
     return 0
 

@@ -47,6 +47,7 @@ def write_run(
     commit: str = "c0ffee",
     complete: bool = True,
     profile: str = "quick",
+    demos: object = None,
 ) -> Path:
     """A run folder as docs/architecture.md fixes it; cells: key -> (episodes, successes_once, successes_at_end)."""
     d = root / protocol / group / method / f"seed{seed}"
@@ -77,6 +78,8 @@ def write_run(
         "provenance": {"command": "test", "commit": commit, "versions": {}, "machine": {}, "date": "2026-01-01"},
         "complete": complete,
     }
+    if demos is not None:
+        metrics["provenance"]["demos"] = demos
     (d / "metrics.json").write_text(json.dumps(metrics))
     return d
 
@@ -377,3 +380,28 @@ def test_seed0_only_leaderboard_asks_for_the_default_seeds(tmp_path: Path):
     md = (out / "leaderboard.md").read_text()
     assert f"`modp-bench run --method hpt --group cross-domain --protocol canonical --seed 2 --out {root}`" in md
     assert "--method oracle --group cross-domain --protocol canonical --seed 1" not in md
+
+
+def test_the_pooled_runs_demonstrations_are_compared_per_cell(tmp_path: Path):
+    root = tmp_path / "runs"
+    cells = {"a4:e4": (30, 15, 12), "a5:e5": (30, 3, 3)}
+    write_run(root, "hpt", 0, cells)
+    run_report(root, tmp_path / "none")
+    assert "Demonstrations" not in (tmp_path / "none" / "leaderboard.md").read_text()  # no run records them
+    write_run(root, "hpt", 0, cells, demos={"a1:e4": "a" * 16, "a4:e5": "b" * 16})
+    write_run(root, "hpt", 1, cells, demos={"a1:e4": "a" * 16, "a4:e5": "b" * 16, "a5:e4": "c" * 16})
+    write_run(root, "expert", 0, cells)
+    run_report(root, tmp_path / "same")
+    md = (tmp_path / "same" / "leaderboard.md").read_text()
+    assert (
+        "Demonstrations: the 2 run(s) that record them trained on the same collection; the runs of expert record none."
+        in md
+    )
+    write_run(root, "modp", 0, cells, demos={"a1:e4": "a" * 16, "a4:e5": "d" * 16})
+    run_report(root, tmp_path / "differ")
+    md = (tmp_path / "differ" / "leaderboard.md").read_text()
+    assert "Demonstrations differ between the pooled runs in 1 cell(s) (a4:e5)" in md
+    write_run(root, "modp", 0, cells, demos=["not", "a", "mapping"])
+    with pytest.raises(BenchError) as err:
+        run_report(root, tmp_path / "bad")
+    assert err.value.field == "provenance.demos" and not (tmp_path / "bad").exists()

@@ -244,7 +244,8 @@ def test_tiny_end_to_end_run_resume_and_expert(tiny, tmp_path: Path) -> None:
     assert m["avg_success_once"] == c["success_once"]
     assert m["timing"]["train_s"] > 0 and m["timing"]["eval_s"] > 0 and m["timing"]["samples_per_s"] > 0
     assert {"command", "commit", "versions", "machine"} <= set(m["provenance"])
-    assert len(m["provenance"]["demos_sha256"]) == 64
+    demos = m["provenance"]["demos"]  # the training cells' demonstration fingerprints
+    assert sorted(demos) == ["a4:e4", "a4:e5", "a5:e4"] and all(len(v) == 16 for v in demos.values())
     assert m["grid_hash"] == load_grid(tiny["grid"]).hash() and len(m["split_hash"]) == 12
     cfg = yaml.safe_load((run_a / "config.yaml").read_text())
     assert cfg["train"]["steps"] == 6 and cfg["split"]["test"] == ["a5:e5"]
@@ -405,3 +406,37 @@ def test_a_run_reuses_the_identical_training_of_another_group(tmp_path: Path) ->
     assert reuse_training(here, same, Console()) == first
     assert (here / "checkpoint.pt").read_bytes() == b"weights" and (here / "train_log.csv").exists()
     assert reuse_training(here, same, Console()) is None  # a checkpoint of its own already
+
+
+def test_other_demonstrations_are_neither_resumed_nor_reused(tmp_path: Path) -> None:
+    """A checkpoint records the per-cell fingerprints of its demonstrations: resuming it on others is refused
+    (naming the cells), and a sibling trained on others is not reused."""
+    from rich.console import Console
+
+    from modp_bench.pipeline import check_resumed_demos
+    from modp_bench.run_folder import reuse_training, write_config, write_metrics
+
+    cfg = {"method": "oracle", "train_on_test": True, "train": {"steps": 5}, "split": {"train": ["a1:e1"]}}
+    trained = {"a1:e1": "0123456789abcdef", "a2:e1": "fedcba9876543210"}
+    first = tmp_path / "canonical" / "cross-env" / "oracle" / "seed0"
+    write_config(first, {**cfg, "group": "cross-env"}, Path("oracle.yaml"))
+    torch.save({"extra": {"demos": trained}}, first / "checkpoint.pt")
+    (first / "train_log.csv").write_text("step,loss\n5,0.1\n")
+    write_metrics(first, {"complete": True})
+
+    check_resumed_demos(first, dict(trained))
+    other = {**trained, "a2:e1": "ffffffffffffffff"}
+    with pytest.raises(BenchError, match=r"1 cell\(s\) \(a2:e1\)") as err:
+        check_resumed_demos(first, other)
+    assert err.value.file == str(first / "checkpoint.pt") and err.value.field == "extra.demos"
+    with pytest.raises(BenchError, match=r"a3:e1"):
+        check_resumed_demos(first, {**trained, "a3:e1": "0000000000000000"})
+
+    here = tmp_path / "canonical" / "cross-agent" / "oracle" / "seed0"
+    same = {**cfg, "group": "cross-agent"}
+    assert reuse_training(here, same, Console(quiet=True), other) is None
+    assert not (here / "checkpoint.pt").exists()
+    assert reuse_training(here, same, Console(quiet=True), dict(trained)) == first
+
+    torch.save({"extra": {}}, first / "checkpoint.pt")  # a checkpoint from before fingerprints
+    check_resumed_demos(first, other)

@@ -367,7 +367,7 @@ def test_raw_probe_replays_evenly_spaced_episodes_up_to_the_minimum_steps():
 
 
 def test_demos_fingerprint_follows_the_actions_and_seeds_not_the_dict_order():
-    from modp_bench.data.store import Episode, demos_fingerprint
+    from modp_bench.data.store import Episode, cell_fingerprints, demos_fingerprint
 
     def ep(seed: int, a: float) -> Episode:
         return Episode(np.zeros((3, 2)), np.zeros((3, 1)), np.full((3, 7), a, np.float32), seed, True)
@@ -378,3 +378,6 @@ def test_demos_fingerprint_follows_the_actions_and_seeds_not_the_dict_order():
     moved = {**base, ("a5", "e5"): [ep(0, 0.3 + 1e-6)]}
     reseeded = {**base, ("a5", "e5"): [ep(7, 0.3)]}
     assert len({fp, demos_fingerprint(moved), demos_fingerprint(reseeded)}) == 3
+    per_cell = cell_fingerprints(moved)
+    assert list(per_cell) == ["a1:e4", "a5:e5"] and per_cell["a1:e4"] == cell_fingerprints(base)["a1:e4"]
+    assert per_cell["a5:e5"] != cell_fingerprints(base)["a5:e5"] and len(per_cell["a5:e5"]) == 16

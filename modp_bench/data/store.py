@@ -264,6 +264,12 @@ def demos_fingerprint(episodes: dict[tuple[str, str], list[Episode]]) -> str:
     return h.hexdigest()
 
 
+def cell_fingerprints(episodes: dict[tuple[str, str], list[Episode]]) -> dict[str, str]:
+    """Per cell key, the first 16 hex digits of its :func:`demos_fingerprint`: what a run's metrics.json records
+    as ``provenance.demos``, so runs that share a cell can be checked for sharing its demonstrations."""
+    return {cell_key(*c): demos_fingerprint({c: episodes[c]})[:16] for c in sorted(episodes)}
+
+
 def load_cell_episodes(
     demos_dir: str | Path, agent: str, env: str, grid: Grid | None = None, interface: Any = None
 ) -> list[Episode]:

@@ -26,7 +26,7 @@ from .render import (
     table_rich,
     write_files,
 )
-from .runs import DEFAULT_OUT, DEFAULT_RUNS
+from .runs import DEFAULT_OUT, DEFAULT_RUNS, RunRecord
 
 
 def _seeds_text(res: MethodResult | None, missing: int = 0) -> str:
@@ -73,11 +73,35 @@ def block_table(block: Block, title: str) -> Table:
         notes.append("No runs yet and no split file found: held-out cells unknown.")
     elif block.main:
         notes.append(f"Split hash {block.split_hash}; {len(block.runs)} run(s) pooled.")
+        demos = demos_note(block.runs)
+        if demos:
+            notes.append(demos)
     missing = [x for x in block.missing if x["method"] not in ABLATIONS or not block.main]
     if missing:
         notes.append(f"Missing runs (— or fewer seeds), {len(missing)}:")
         notes += [f"`{x['command']}`" for x in missing]
     return Table(title, cols, rows, notes)
+
+
+def demos_note(runs: Sequence[RunRecord]) -> str:
+    """Whether the runs of a block trained on the same demonstrations: per cell, the fingerprints the runs that
+    trained on it record (``provenance.demos``); empty when no run records any."""
+    recorded = [r for r in runs if r.demos]
+    if not recorded:
+        return ""
+    seen: dict[str, set[str]] = {}
+    for r in recorded:
+        for cell, fp in r.demos.items():
+            seen.setdefault(cell, set()).add(fp)
+    differ = sorted(c for c, fps in seen.items() if len(fps) > 1)
+    unrecorded = sorted({r.method for r in runs if not r.demos})
+    tail = f"; the runs of {', '.join(unrecorded)} record none" if unrecorded else ""
+    if differ:
+        return (
+            f"Demonstrations differ between the pooled runs in {len(differ)} cell(s) ({', '.join(differ)}): "
+            f"they trained on different collections (provenance.demos){tail}."
+        )
+    return f"Demonstrations: the {len(recorded)} run(s) that record them trained on the same collection{tail}."
 
 
 def ablation_table(protocol: str, ablation: Mapping[str, Any], blocks: Sequence[Block]) -> Table:

@@ -35,6 +35,7 @@ class RunRecord:
     date: str = ""
     cells: dict[str, dict[str, int]] = field(default_factory=dict)
     timing: dict[str, float] = field(default_factory=dict)
+    demos: dict[str, str] = field(default_factory=dict)  # cell -> demonstrations fingerprint (provenance.demos)
 
     @property
     def metrics_path(self) -> Path:
@@ -92,6 +93,10 @@ def load_run(path: Path, protocol: str, group: str, method: str, seed: int) -> R
     prov = m.get("provenance") if isinstance(m.get("provenance"), dict) else {}
     rec.code_version = str(prov.get("commit", "unknown"))
     rec.date = str(prov.get("date", ""))
+    demos = prov.get("demos", {})
+    if not isinstance(demos, dict) or not all(isinstance(v, str) for v in demos.values()):
+        raise BenchError("expected an object of cell -> fingerprint strings", mpath, "provenance.demos")
+    rec.demos = {str(k): v for k, v in demos.items()}
     cells = _field(m, "cells", dict, mpath)
     if not cells:
         raise BenchError("no held-out cells", mpath, "cells")
