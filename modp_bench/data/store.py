@@ -14,6 +14,7 @@ the file and the field.
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -79,8 +80,6 @@ def cell_hash(grid: Grid, agent: str, env: str) -> str:
     and joint limits, the env id, its kwargs, its class's keyword defaults and the episode limit. Descriptions and
     the *other* cells are left out, so editing one cell of the grid does not invalidate the demonstrations of
     the others."""
-    import hashlib
-
     a, e = grid.check_agent(agent), grid.check_env(env)
     payload = {
         "control_mode": grid.control_mode,
@@ -253,8 +252,6 @@ def read_cell_meta(demos_dir: str | Path, agent: str, env: str, grid: Grid | Non
 def demos_fingerprint(episodes: dict[tuple[str, str], list[Episode]]) -> str:
     """SHA-256 of the demonstrations a run trains on: per cell (sorted), its key and each episode's seed and raw
     actions. Two collections of the same cells differ here when the simulator gave them different trajectories."""
-    import hashlib
-
     h = hashlib.sha256()
     for agent, env in sorted(episodes):
         h.update(cell_key(agent, env).encode())
