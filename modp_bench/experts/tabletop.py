@@ -29,7 +29,7 @@ class PushCubeExpert(Expert):
     behind = 0.04  # m between the cube centre and the tips when the push starts (half size 0.02)
     push_z = 0.015  # m, tip height while pushing (cube spans 0 .. 0.04)
     push_speed = 0.03  # m per step, commanded translation while pushing
-    mobile_pitch = (0.85, 60.0, 1.0, 35.0)
+    mobile_pitch = (0.85, 70.0, 1.1, 35.0)
 
     def reset(self, env: Any, seed: int | None = None) -> None:
         super().reset(env, seed)
