@@ -16,11 +16,11 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
-from joint_limit_trace import arm_at_limits
+from joint_limit_trace import arm_at_limits, step_against
 
 from modp_bench.errors import BenchError
 from modp_bench.experts import expert_for
-from modp_bench.experts.base import pose_of, quat2mat
+from modp_bench.experts.base import pose_of
 from modp_bench.experts.core import flag, quiet_maniskill
 from modp_bench.grid.config import load_grid
 from modp_bench.grid.make import make_cell_env
@@ -47,13 +47,9 @@ def episode(env, expert, seed: int, steps: int) -> tuple[bool, int, int, float]:
     dist = float(np.linalg.norm((pose_of(u.obj)[0] - pose_of(root)[0])[:2]))
     at_limit = against = 0
     for _ in range(steps):
-        action = expert.act(env, obs)
-        before = u.agent.tcp.pose.p[0].cpu().numpy()
-        obs, _, _, _, info = env.step(action)
-        moved = u.agent.tcp.pose.p[0].cpu().numpy() - before
-        cmd = quat2mat(pose_of(root)[1]) @ np.asarray(action[:3], dtype=np.float64)
+        obs, info, moved_against = step_against(env, expert.act(env, obs))
         at_limit += bool(arm_at_limits(env))
-        against += np.linalg.norm(cmd) >= 0.5 and float(np.dot(moved, cmd)) < 0
+        against += moved_against
         if flag(info["success"]):
             return True, at_limit, against, dist
     return False, at_limit, against, dist

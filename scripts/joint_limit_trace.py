@@ -30,12 +30,23 @@ def arm_at_limits(env) -> list[str]:
     return [n.removesuffix("_joint") for n, hit in zip(names, near, strict=True) if hit]
 
 
+def step_against(env, action) -> tuple[object, dict, bool]:
+    """Step ``env`` with ``action``: (obs, info, whether the TCP moved against the commanded translation). "Against":
+    the TCP's displacement has a negative dot product with the commanded translation (root frame; Fetch's base
+    stands still in these envs) while that command is at least half of the action bound: the controller cannot
+    follow, the arm folds another way."""
+    u = env.unwrapped
+    root_link = u.agent.controller.controllers["arm"].root_link
+    before = u.agent.tcp.pose.p[0].cpu().numpy()
+    obs, _, _, _, info = env.step(action)
+    moved = u.agent.tcp.pose.p[0].cpu().numpy() - before
+    cmd = quat2mat(pose_of(root_link)[1]) @ np.asarray(action[:3], dtype=np.float64)
+    return obs, info, bool(np.linalg.norm(cmd) >= 0.5 and float(np.dot(moved, cmd)) < 0)
+
+
 def episode(env, actor, seed: int, steps: int) -> tuple[np.ndarray, bool, int, set[str]]:
     """(the object's start position minus the arm root's, success_once, steps in which the TCP moved against the
-    commanded translation, the arm joints at a limit in those steps). "Against": the TCP's displacement has a
-    negative dot product with the commanded translation (root frame; Fetch's base stands still in these envs)
-    while that command is at least half of the action bound: the controller cannot follow, the arm folds
-    another way."""
+    commanded translation (``step_against``), the arm joints at a limit in those steps)."""
     obs, _ = env.reset(seed=seed)
     actor.reset(env, seed)
     u = env.unwrapped
@@ -43,13 +54,8 @@ def episode(env, actor, seed: int, steps: int) -> tuple[np.ndarray, bool, int, s
     start = pose_of(u.obj)[0] - pose_of(root_link)[0]
     once, against, joints = False, 0, set()
     for _ in range(steps):
-        action = actor.act(env, obs)
-        before = u.agent.tcp.pose.p[0].cpu().numpy()
-        obs, _, _, _, info = env.step(action)
-        moved = u.agent.tcp.pose.p[0].cpu().numpy() - before
-        rot = pose_of(root_link)[1]
-        cmd = quat2mat(rot) @ np.asarray(action[:3], dtype=np.float64)
-        if np.linalg.norm(cmd) >= 0.5 and float(np.dot(moved, cmd)) < 0:
+        obs, info, moved_against = step_against(env, actor.act(env, obs))
+        if moved_against:
             against += 1
             joints |= set(arm_at_limits(env))
         once = once or flag(info["success"])
