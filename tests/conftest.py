@@ -10,6 +10,7 @@ from typing import Any
 
 import pytest
 import yaml
+from helpers import make_tiny
 
 from modp_bench.runtime import configure
 
@@ -44,23 +45,5 @@ def write_grid(tmp_path: Path) -> Callable[[Callable[[dict], Any] | None], Path]
 
 @pytest.fixture
 def tiny(tmp_path: Path) -> dict[str, Path]:
-    """A 2x2 grid (xarm6, panda x PushCube, PlaceSphere) and a canonical cross-domain split holding out a5:e5
-    (Definition 1 holds); ``demos`` and ``out`` are where the test's demonstrations and runs go."""
-    from modp_bench.grid.config import DEFAULT_GRID, load_grid
-
-    raw = yaml.safe_load(DEFAULT_GRID.read_text())
-    raw["agents"] = {k: v for k, v in raw["agents"].items() if k in ("a4", "a5")}
-    raw["envs"] = {k: v for k, v in raw["envs"].items() if k in ("e4", "e5")}
-    grid_path = tmp_path / "grid.yaml"
-    grid_path.write_text(yaml.safe_dump(raw, sort_keys=False))
-    split = {
-        "protocol": "canonical",
-        "group": "cross-domain",
-        "seed": 0,
-        "grid_hash": load_grid(grid_path).hash(),
-        "test": [["a5", "e5"]],
-        "train": [["a4", "e4"], ["a4", "e5"], ["a5", "e4"]],
-    }
-    (tmp_path / "splits" / "canonical").mkdir(parents=True)
-    (tmp_path / "splits" / "canonical" / "cross-domain.yaml").write_text(yaml.safe_dump(split))
-    return {"grid": grid_path, "splits": tmp_path / "splits", "demos": tmp_path / "demos", "out": tmp_path / "runs"}
+    """The 2x2 sub-grid and split of :func:`helpers.make_tiny` under the test's folder."""
+    return make_tiny(tmp_path)

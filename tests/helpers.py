@@ -57,3 +57,28 @@ def collect_tiny(tiny: dict[str, Path], cells: str) -> None:
 def stable(metrics: dict) -> dict:
     """metrics.json without what may differ between a run killed and resumed and one that was not."""
     return {k: v for k, v in metrics.items() if k not in ("timing", "provenance")}
+
+
+def make_tiny(tmp_path: Path) -> dict[str, Path]:
+    """A 2x2 grid (xarm6, panda x PushCube, PlaceSphere) and a canonical cross-domain split holding out a5:e5
+    (Definition 1 holds); ``demos`` and ``out`` are where the test's demonstrations and runs go."""
+    import yaml
+
+    from modp_bench.grid.config import DEFAULT_GRID, load_grid
+
+    raw = yaml.safe_load(DEFAULT_GRID.read_text())
+    raw["agents"] = {k: v for k, v in raw["agents"].items() if k in ("a4", "a5")}
+    raw["envs"] = {k: v for k, v in raw["envs"].items() if k in ("e4", "e5")}
+    grid_path = tmp_path / "grid.yaml"
+    grid_path.write_text(yaml.safe_dump(raw, sort_keys=False))
+    split = {
+        "protocol": "canonical",
+        "group": "cross-domain",
+        "seed": 0,
+        "grid_hash": load_grid(grid_path).hash(),
+        "test": [["a5", "e5"]],
+        "train": [["a4", "e4"], ["a4", "e5"], ["a5", "e4"]],
+    }
+    (tmp_path / "splits" / "canonical").mkdir(parents=True)
+    (tmp_path / "splits" / "canonical" / "cross-domain.yaml").write_text(yaml.safe_dump(split))
+    return {"grid": grid_path, "splits": tmp_path / "splits", "demos": tmp_path / "demos", "out": tmp_path / "runs"}
