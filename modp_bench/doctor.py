@@ -47,8 +47,8 @@ def _version(pkg: str) -> str | None:
 
 def check_python() -> Check:
     v = sys.version_info
-    ok = v >= (3, 10)
-    return Check("python", ok, f"{sys.version.split()[0]} ({sys.executable})", "" if ok else "use Python >= 3.10")
+    ok = v >= (3, 11)
+    return Check("python", ok, f"{sys.version.split()[0]} ({sys.executable})", "" if ok else "use Python >= 3.11")
 
 
 def check_torch() -> Check:
@@ -60,15 +60,37 @@ def check_torch() -> Check:
     return Check("torch", True, f"{torch.__version__}, {dev}, {torch.get_num_threads()} threads")
 
 
-def check_vulkan(timeout: float = 120.0) -> Check:
-    fix = (
+#: Environment variables that restrict the Vulkan loader to the driver manifests they list (the second is the
+#: newer loader's name for the first).
+VK_DRIVER_VARS = ("VK_ICD_FILENAMES", "VK_DRIVER_FILES")
+
+
+def _vulkan_fix(env: dict[str, str]) -> str:
+    """The fix for a failing Vulkan probe: a set ``VK_ICD_FILENAMES`` (it, not a missing Mesa, is the usual cause
+    then) is named with the manifests it lists that do not exist; otherwise how to install Mesa's drivers."""
+    for var in VK_DRIVER_VARS:
+        value = env.get(var)
+        if value:
+            listed = [p for p in value.split(os.pathsep) if p]
+            missing = [p for p in listed if not Path(p).is_file()]
+            why = f"{len(missing)} of its {len(listed)} file(s) do not exist: {', '.join(missing)}; " if missing else ""
+            return (
+                f"{var} is set ({value}) and limits Vulkan to those driver manifests; {why}point it at an "
+                f"existing ICD JSON (e.g. /usr/share/vulkan/icd.d/lvp_icd.x86_64.json) or unset it"
+            )
+    return (
         "Debian 12: add bookworm-backports and `apt-get install -t bookworm-backports mesa-vulkan-drivers` "
         "(Mesa >= 25; 22.x lavapipe lacks features); Debian 13: `apt-get install mesa-vulkan-drivers`; "
         f"or run {SETUP} as root"
     )
+
+
+def check_vulkan(timeout: float = 120.0, env: dict[str, str] | None = None) -> Check:
+    env = dict(os.environ if env is None else env)
+    fix = _vulkan_fix(env)
     try:
         res = subprocess.run(
-            [sys.executable, "-c", VULKAN_PROBE], capture_output=True, text=True, timeout=timeout, env=os.environ.copy()
+            [sys.executable, "-c", VULKAN_PROBE], capture_output=True, text=True, timeout=timeout, env=env
         )
     except subprocess.TimeoutExpired:
         return Check("Vulkan device", False, f"probe timed out after {timeout:.0f} s", fix)
@@ -131,6 +153,18 @@ def check_agent_assets(grid_path: str | Path | None) -> list[Check]:
     return out
 
 
+def check_sim_backend_here(grid_path: str | Path | None) -> Check:
+    """The grid's ``sim_backend`` can run on this host (``physx_cuda`` needs a CUDA GPU)."""
+    from .grid.config import check_sim_backend, load_grid
+
+    grid = load_grid(grid_path)
+    try:
+        check_sim_backend(grid)
+    except BenchError as exc:
+        return Check("sim backend", False, exc.message, f"set sim_backend: physx_cpu in {grid.source}")
+    return Check("sim backend", True, grid.sim_backend)
+
+
 def check_metaworld() -> Check:
     try:
         import metaworld  # noqa: F401
@@ -141,7 +175,7 @@ def check_metaworld() -> Check:
 
 def run_checks(grid_path: str | Path | None = None) -> list[Check]:
     configure()
-    checks = [check_python(), check_torch(), check_vulkan(), check_maniskill()]
+    checks = [check_python(), check_torch(), check_vulkan(), check_maniskill(), check_sim_backend_here(grid_path)]
     checks += check_agent_assets(grid_path)
     checks.append(check_metaworld())
     return checks

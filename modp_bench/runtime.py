@@ -10,9 +10,12 @@ from __future__ import annotations
 
 import gc
 import os
+import signal
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 PACKAGE_ROOT = Path(__file__).resolve().parent
@@ -49,3 +52,32 @@ def objects_frozen_for_gc() -> Iterator[None]:
         yield
     finally:
         gc.unfreeze()
+
+
+@contextmanager
+def forward_sigterm(pool: Any, console: Any, command: str) -> Iterator[None]:
+    """While ``pool`` (a ``ProcessPoolExecutor``) runs: SIGTERM to this process is sent on to each of its workers
+    (which stop at once; what they leave is the command's resumable state), one line says so, and this process
+    exits with status 143 (the pool's shutdown reaps the workers). Without it a ``kill -TERM`` of the parent
+    leaves its workers running their cells to the end. Main thread only (elsewhere a no-op)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def forward(signum: int, _frame: Any) -> None:
+        workers = list((getattr(pool, "_processes", None) or {}).values())
+        for proc in workers:
+            try:
+                os.kill(proc.pid, signal.SIGTERM)
+            except (ProcessLookupError, TypeError):
+                pass
+        console.print(
+            f"{command}: SIGTERM, sent on to {len(workers)} worker(s); rerun the same command to resume", markup=False
+        )
+        raise SystemExit(128 + signum)
+
+    previous = signal.signal(signal.SIGTERM, forward)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)

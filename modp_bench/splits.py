@@ -29,7 +29,7 @@ from typing import Any
 
 import yaml
 
-from .errors import BenchError
+from .errors import BenchError, check_out_dir, ensure_dir
 from .grid.config import Grid, cell_key, load_grid, load_yaml
 
 Cell = tuple[str, str]
@@ -464,6 +464,7 @@ def make_splits_cmd(protocol: str, seed: int, out: Path, force: bool, grid_path:
     console = Console()
     protocol = normalize_protocol(protocol)
     grid = load_grid(grid_path)
+    check_out_dir(out, "--out")  # too long, a file, read-only: one line before anything is built
     if protocol == "paper" and seed != 0:
         console.print(f"note: the paper protocol has no random draw; --seed {seed} is ignored", markup=False)
     planned: list[tuple[Split, Path, str, str]] = []
@@ -495,7 +496,7 @@ def make_splits_cmd(protocol: str, seed: int, out: Path, force: bool, grid_path:
         )
     for _split, path, text, status in planned:
         if status in ("written", "overwritten"):
-            path.parent.mkdir(parents=True, exist_ok=True)
+            ensure_dir(path.parent, "--out")
             tmp = path.with_name(f".{path.name}.tmp")
             tmp.write_bytes(text.encode())
             os.replace(tmp, path)

@@ -16,6 +16,12 @@ to the JSON, the HDF5 is renamed into place and the JSON last -- the JSON is the
 partial folder is removed. A complete cell is skipped; a foreign, truncated or mismatching file stops the
 command before anything runs (BenchError naming the file and field) and is never overwritten.
 
+Damage found on a rerun is recovered, never a dead end: a chunk that does not hold what ``progress.json``
+recorded is dropped and collected again (:func:`drop_damaged_chunks`), and a ``progress.json`` that is not UTF-8
+or not JSON (it is written atomically, so this is outside damage) starts the cell over; each says so in one
+line. ``kill -TERM`` to a ``--workers N`` parent is forwarded to its workers, which stop at once; the files they
+leave are the resumable state above (rerun the same command).
+
 Recording: ``RecordEpisode`` is subclassed to do less per step for the same files (:mod:`.recorder`).
 
 Throughput (:mod:`.throughput`): after each chunk some of its kept episodes (``probe_episodes``: evenly spaced,
@@ -39,9 +45,9 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import BenchError
-from ..grid.config import Grid, cell_key, load_grid
-from ..runtime import objects_frozen_for_gc
+from ..errors import BenchError, check_out_dir, ensure_dir
+from ..grid.config import Grid, cell_key, check_sim_backend, load_grid
+from ..runtime import forward_sigterm, objects_frozen_for_gc
 from ..seeds import DEMO_SEED_END, DEMO_SEED_START
 from .recorder import _json_written_at_close, _recorder_class
 from .store import FORMAT, CellPaths, cell_hash, cell_paths, check_meta, collect_command
@@ -155,17 +161,35 @@ def _check_progress(progress: Any, path: Path, grid: Grid, agent: str, env: str,
 
 def _load_json(path: Path) -> Any:
     try:
-        return json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise BenchError(f"not UTF-8 text (byte {exc.start}: {exc.reason}); a foreign or damaged file?", path) from None
+    except (OSError, json.JSONDecodeError, RecursionError) as exc:
         raise BenchError(f"unreadable JSON ({exc})", path) from None
 
 
+def _progress_damage(path: Path) -> str | None:
+    """Why ``progress.json`` cannot be read as JSON (not UTF-8, malformed), or None when it can."""
+    try:
+        json.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        return f"not UTF-8 (byte {exc.start})"
+    except (json.JSONDecodeError, RecursionError) as exc:
+        return f"not JSON ({type(exc).__name__})"
+    return None
+
+
 def inspect_cell(grid: Grid, agent: str, env: str, out: Path, n: int, chunk_size: int) -> str:
-    """``complete`` | ``resume`` | ``new`` for a cell, or a BenchError for anything this command must not touch."""
+    """``complete`` | ``resume`` | ``new`` | ``damaged`` (a ``progress.json`` that is not UTF-8 or not JSON:
+    :func:`collect_cell` starts the cell over) for a cell, or a BenchError for anything this command must not
+    touch."""
     paths = cell_paths(out, agent, env)
     progress_path = paths.partial / PROGRESS_FILE
     progress = None
-    if progress_path.exists():
+    damaged = progress_path.is_file() and _progress_damage(progress_path) is not None
+    if damaged:
+        pass
+    elif progress_path.exists():
         progress = _check_progress(_load_json(progress_path), progress_path, grid, agent, env, n, chunk_size)
     elif paths.partial.exists() and any(p.suffix in (".h5", ".json") for p in paths.partial.iterdir()):
         raise BenchError(f"partial folder without {PROGRESS_FILE}: not ours, or damaged; move it away", paths.partial)
@@ -189,7 +213,7 @@ def inspect_cell(grid: Grid, agent: str, env: str, out: Path, n: int, chunk_size
             f"{collect_command(agent, env, out)}",
             paths.h5,
         )
-    return "resume" if progress else "new"
+    return "resume" if progress else "damaged" if damaged else "new"
 
 
 def _check_h5_matches(paths: CellPaths, meta: dict) -> None:
@@ -349,9 +373,12 @@ def collect_cell(
         if paths.partial.exists():  # killed after the commit, before the clean-up
             shutil.rmtree(paths.partial)
         return CellResult(cell=key, status="skipped", episodes=n)
-    paths.partial.mkdir(parents=True, exist_ok=True)
+    ensure_dir(paths.partial, "--out")
     progress_path = paths.partial / PROGRESS_FILE
-    if state == "new":
+    if state == "damaged" and report:
+        why = _progress_damage(progress_path) or "unreadable"
+        report(key, {"note": f"damaged {PROGRESS_FILE} in {paths.partial.name} ({why}): starting the cell over"})
+    if state in ("new", "damaged"):  # the chunk files of a damaged progress are dropped below (none recorded)
         progress = _new_progress(grid, agent, env, n, chunk_size)
         _write_json_atomic(progress_path, progress)
     else:
@@ -551,13 +578,16 @@ def collect_cmd(
         raise BenchError("must be positive", None, "chunk_size")
     out = Path(out) if out is not None else DEFAULT_OUT
     selected = grid.parse_cells(cells)
+    check_out_dir(out, "--out")
     # Check every cell before any work: a foreign or damaged file stops the command with nothing written.
     states = {c: inspect_cell(grid, c[0], c[1], out, n, chunk_size) for c in selected}
     todo = [c for c in selected if states[c] != "complete"]
     results: dict[str, CellResult] = {
         cell_key(*c): CellResult(cell=cell_key(*c), status="skipped", episodes=n) for c in selected if c not in todo
     }
-    out.mkdir(parents=True, exist_ok=True)
+    if todo:
+        check_sim_backend(grid)
+    ensure_dir(out, "--out")
     gp = str(grid_path) if grid_path is not None else None
     if results:
         console.print(f"{len(results)} cell(s) already complete in {out}: skipped")
@@ -596,7 +626,8 @@ def collect_cmd(
             ctx = mp.get_context("spawn")
             with ctx.Manager() as manager:
                 queue = manager.Queue()
-                with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx) as pool:
+                pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx)
+                with pool, forward_sigterm(pool, console, "collect"):
                     futures = {
                         pool.submit(_worker, (gp, a, e, n, str(out), chunk_size, queue)): (a, e) for a, e in todo
                     }

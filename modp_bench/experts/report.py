@@ -23,8 +23,9 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import BenchError
-from ..grid.config import cell_key, load_grid
+from ..errors import BenchError, ensure_dir
+from ..grid.config import cell_key, check_sim_backend, load_grid
+from ..runtime import forward_sigterm
 from ..seeds import eval_seeds
 
 BAR = 0.9  # required success rate per cell (docs/experts.md)
@@ -142,7 +143,8 @@ def experts_cmd(
     for a, e in selected:  # every selected cell needs an expert before anything runs
         expert_for(grid, a, e)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    check_sim_backend(grid)
+    ensure_dir(out, "--out")
     prov = provenance()
     key = {"grid_hash": grid.hash(), "episodes": episodes, "commit": git_commit()}
     partial = out / PARTIAL
@@ -183,7 +185,8 @@ def experts_cmd(
             ctx = mp.get_context("spawn")
             with ctx.Manager() as manager:
                 queue = manager.Queue()
-                with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx) as pool:
+                pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx)
+                with pool, forward_sigterm(pool, console, "experts"):
                     pending = {pool.submit(_worker, (gp, a, e, episodes, queue)) for a, e in todo}
                     while pending:
                         while not queue.empty():

@@ -118,25 +118,113 @@ def _req(d: dict, key: str, typ: type | tuple[type, ...], file: str, where: str)
     return v
 
 
-def load_yaml(path: str | Path) -> Any:
-    """``yaml.safe_load`` with a one-line error naming the file on any parse failure."""
-    path = Path(path)
+#: Largest YAML input, in bytes (grid, split and method files are a few kB).
+MAX_YAML_BYTES = 4 * 1024 * 1024
+#: Most nodes a YAML document may expand to, aliases counted as copies ("billion laughs" guard).
+MAX_YAML_NODES = 100_000
+
+
+class _SafeBoundedLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that refuses a document whose aliases expand beyond :data:`MAX_YAML_NODES` nodes, or
+    that refers to itself: PyYAML shares an aliased node, but every consumer that walks the result (merging,
+    validation, ``json.dumps``, writing config.yaml) pays for each copy."""
+
+    def compose_document(self) -> Any:
+        node = super().compose_document()
+        _check_expansion(node)
+        return node
+
+
+class _YamlTooBig(Exception):
+    pass
+
+
+def _check_expansion(root: Any) -> None:
+    """Count ``root``'s nodes with aliases expanded, memoised per node: linear in the document's size."""
+    sizes: dict[int, int] = {}
+    open_nodes: set[int] = set()
+
+    def size(node: Any) -> int:
+        key = id(node)
+        if key in sizes:
+            return sizes[key]
+        if key in open_nodes:
+            raise _YamlTooBig("an alias refers to the node that holds it (a recursive structure)")
+        open_nodes.add(key)
+        total = 1
+        if isinstance(node, yaml.SequenceNode):
+            total += sum(size(child) for child in node.value)
+        elif isinstance(node, yaml.MappingNode):
+            total += sum(size(k) + size(v) for k, v in node.value)
+        open_nodes.discard(key)
+        if total > MAX_YAML_NODES:
+            raise _YamlTooBig(f"aliases expand it to more than {MAX_YAML_NODES} values (a YAML alias bomb?)")
+        sizes[key] = total
+        return total
+
+    if root is not None:
+        size(root)
+
+
+def parse_yaml(text: str, file: str | Path | None = None, field: str | None = None) -> Any:
+    """``yaml.safe_load`` of ``text`` with one-line errors naming ``file`` (and ``field``): malformed YAML,
+    nesting deeper than Python's recursion allows, aliases that expand beyond :data:`MAX_YAML_NODES`."""
     try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise BenchError(f"cannot read ({exc.strerror})", path) from None
-    except UnicodeDecodeError as exc:
-        raise BenchError(f"not UTF-8 text (byte {exc.start}: {exc.reason})", path) from None
-    try:
-        return yaml.safe_load(text)
+        return yaml.load(text, Loader=_SafeBoundedLoader)  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}" if mark is not None else None
-        raise BenchError(f"malformed YAML ({getattr(exc, 'problem', None) or exc})", path, where) from None
+        what = f"{field}: {where}" if field and where else field or where
+        raise BenchError(f"malformed YAML ({getattr(exc, 'problem', None) or exc})", file, what) from None
+    except _YamlTooBig as exc:
+        raise BenchError(f"refused: {exc}", file, field) from None
+    except RecursionError:
+        raise BenchError(
+            "refused: nested too deeply (brackets or indentation hundreds of levels deep)", file, field
+        ) from None
+
+
+def load_yaml(path: str | Path) -> Any:
+    """Read a YAML file (:func:`parse_yaml`) with a one-line error naming the file on any failure: unreadable,
+    larger than :data:`MAX_YAML_BYTES`, not UTF-8, malformed, too deep, an alias bomb."""
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            data = fh.read(MAX_YAML_BYTES + 1)
+    except OSError as exc:
+        raise BenchError(f"cannot read ({exc.strerror or type(exc).__name__})", path) from None
+    if len(data) > MAX_YAML_BYTES:
+        raise BenchError(f"refused: larger than {MAX_YAML_BYTES // (1024 * 1024)} MiB (not a config file?)", path)
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise BenchError(f"not UTF-8 text (byte {exc.start}: {exc.reason})", path) from None
+    return parse_yaml(text, path)
 
 
 #: ManiSkill's simulation backend names (``mani_skill.envs.utils.system.backend``).
 SIM_BACKENDS = ("physx_cpu", "cpu", "physx_cuda", "cuda", "gpu")
+#: Those that simulate on the CPU; the others need a CUDA GPU.
+CPU_SIM_BACKENDS = ("physx_cpu", "cpu")
+
+
+def check_sim_backend(grid: Grid) -> None:
+    """The grid's ``sim_backend`` can run here: a GPU backend (``physx_cuda``) on a host without CUDA is one
+    BenchError naming the grid file's ``sim_backend``, before any env is built (ManiSkill would fail deep inside
+    SAPIEN)."""
+    if grid.sim_backend in CPU_SIM_BACKENDS:
+        return
+    import torch
+
+    if not torch.cuda.is_available():
+        raise BenchError(
+            f"{grid.sim_backend!r} simulates on a CUDA GPU and this host has none (torch sees no CUDA device); "
+            "use sim_backend: physx_cpu",
+            grid.source,
+            "sim_backend",
+        )
+
+
 _GRID_KEYS = ("name", "control_mode", "sim_backend", "agents", "envs")
 _AGENT_KEYS = ("robot_uid", "family", "domain", "description", "base_uid", "joint_limits")
 _ENV_KEYS = ("env_id", "domain", "max_episode_steps", "description", "kwargs")

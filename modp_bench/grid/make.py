@@ -15,7 +15,7 @@ import numpy as np
 
 from ..errors import BenchError
 from ..runtime import configure
-from .config import Grid, cell_key
+from .config import Grid, cell_key, check_sim_backend
 
 configure()
 
@@ -39,6 +39,7 @@ def make_cell_env(grid: Grid, agent: str, env: str, **kw: Any) -> gym.Env:
     """
     a = grid.check_agent(agent)
     e = grid.check_env(env)
+    check_sim_backend(grid)
     register_grid_agents(grid)
     if e.env_id not in REGISTERED_ENVS:
         raise BenchError(f"{e.env_id!r} is not a registered ManiSkill env", grid.source, f"envs.{env}.env_id")

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from ..data.store import Episode
-from ..errors import BenchError
+from ..errors import BenchError, check_out_dir, ensure_dir
 from ..seeds import MW_DEMO_SEED_START, MW_EVAL_SEED_START
 from .env import (
     ACTION_DIM,
@@ -167,8 +167,7 @@ def collect_task(task: str, episodes: int, out: Path, progress=None) -> dict:
 
     from ..provenance import collect as provenance
 
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = ensure_dir(out, "--out")
     h5_path, json_path = task_paths(out, task)
     t0 = time.perf_counter()
     kept, failed = [], []
@@ -263,6 +262,7 @@ def collect_cmd(tasks: str, episodes: int | None, workers: int, out: Path | None
     if workers < 1:
         raise BenchError(f"must be at least 1, got {workers}", None, "--workers")
     out = Path(out) if out is not None else DEFAULT_OUT
+    check_out_dir(out, "--out")  # too long, a file, read-only: one line before any task runs
     check_installed(names)
     console = Console(stderr=True)
     todo = [t for t in names if not task_complete(out, t, n)]

@@ -117,7 +117,7 @@ def _split_file_cells(protocol: str, group: str, splits_dir: Path) -> list[str]:
     try:
         raw = yaml.safe_load(path.read_text())
         return [f"{a}:{e}" for a, e in raw["test"]]
-    except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError):
+    except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError, RecursionError):
         return []
 
 

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import ensure_dir
 from ..stats import (
     Estimate,
 )
@@ -146,7 +147,7 @@ def bar_chart_png(
 def write_files(files: Mapping[Path, str | bytes]) -> None:
     """Write every file atomically (temporary file + rename), after all of them have been computed."""
     for path, content in files.items():
-        path.parent.mkdir(parents=True, exist_ok=True)
+        ensure_dir(path.parent, "--out")  # an --out the file system refuses: one line, before the first file
         tmp = path.with_name(path.name + ".tmp")
         if isinstance(content, bytes):
             tmp.write_bytes(content)
