@@ -4,7 +4,7 @@ method: hpt
 policy: hpt
 description: HPT -- stems keyed by agent and env, shared pre-LN trunk, per-agent action-chunk heads
 train_on_test: false
-interface: shared          # observation / action interface: per-agent | shared (docs/interface.md)
+interface: shared          # observation / action interface: per-agent | shared | proprio (docs/interface.md)
 
 model_size: default
 model_sizes:

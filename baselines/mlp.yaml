@@ -5,7 +5,7 @@ method: mlp
 policy: mlp
 description: MLP -- input layers keyed by agent and env, shared ReLU trunk, per-agent heads
 train_on_test: false
-interface: shared       # observation / action interface: per-agent | shared (docs/interface.md)
+interface: shared       # observation / action interface: per-agent | shared | proprio (docs/interface.md)
 
 model_size: default
 model_sizes:

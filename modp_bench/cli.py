@@ -148,16 +148,9 @@ def collect(
     grid: Path | None = GRID_OPT,
 ) -> None:
     """Collect N successful scripted demonstrations per cell (ManiSkill trajectory format), resumably."""
-    if suite == "grid":
-        from .data.collect import collect_cmd
+    from .suites import get_suite
 
-        collect_cmd(cells=cells, episodes=episodes, workers=workers, out=out, grid_path=grid)
-    elif suite == "metaworld":
-        from .metaworld_suite.collect import collect_cmd as mw_collect
-
-        mw_collect(tasks=tasks, episodes=episodes, workers=workers, out=out)
-    else:
-        raise BenchError(f"unknown suite {suite!r} (known: grid, metaworld)", None, "--suite")
+    get_suite(suite).collect(cells=cells, tasks=tasks, episodes=episodes, workers=workers, out=out, grid_path=grid)
 
 
 def _parse_sets(values: list[str]) -> dict[str, str]:
@@ -199,7 +192,10 @@ def run(
     grid: Path | None = GRID_OPT,
 ) -> None:
     """Train a method on a split's training cells and evaluate it on the held-out cells."""
-    common = dict(
+    from .pipeline import RunRequest
+    from .pipeline import run as run_pipeline
+
+    request = RunRequest(
         method=method,
         seed=seed,
         profile=profile,
@@ -211,15 +207,15 @@ def run(
         freeze_trunk=freeze_trunk,
         overrides=_parse_sets(sets),
         device=device,
+        group=group,
+        protocol=protocol,
+        splits_dir=splits_dir,
+        grid_path=grid,
+        tasks=tasks,
     )
-    if suite == "metaworld":
-        from .metaworld_suite.run import run_metaworld
+    from .suites import get_suite
 
-        run_metaworld(**common, tasks=tasks)
-        return
-    from .run import run_cmd
-
-    run_cmd(**common, group=group, suite=suite, protocol=protocol, splits_dir=splits_dir, grid_path=grid)
+    run_pipeline(get_suite(suite), request)
 
 
 @command()
@@ -239,6 +235,9 @@ def sweep(
     ),
     out: Path = typer.Option(Path("results/runs"), "--out", help="Runs folder."),
     sets: list[str] = typer.Option([], "--set", help="Config override passed to every run, e.g. interface=shared."),
+    demos: Path = typer.Option(None, "--demos", help="Demonstrations folder of every run [default: data/demos]."),
+    splits_dir: Path = typer.Option(Path("splits"), "--splits", help="Folder of <protocol>/<group>.yaml."),
+    grid: Path | None = GRID_OPT,
 ) -> None:
     """Run every (group, method, seed) not already complete, each in its own process."""
     from .sweep import sweep_cmd
@@ -255,6 +254,9 @@ def sweep(
         episodes=episodes,
         out=out,
         overrides=_parse_sets(sets),
+        splits_dir=splits_dir,
+        grid_path=grid,
+        demos=demos,
     )
     raise typer.Exit(code=code)
 
@@ -266,9 +268,9 @@ def report(
     out: Path = typer.Option(None, "--out", help="Default results/ (grid) or results/metaworld/."),
 ) -> None:
     """Write leaderboard.md/.csv/.json and PNG charts from finished runs (Table 2/3, or Table 1)."""
-    from .report import report_cmd
+    from .suites import get_suite
 
-    report_cmd(suite=suite, runs=runs, out=out)
+    get_suite(suite).report(runs, out)
 
 
 @command()

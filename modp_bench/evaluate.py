@@ -32,6 +32,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from .data.normalize import Normalizers
+from .errors import BenchError
 from .experts.core import flag
 from .grid.config import Grid, cell_key
 from .seeds import eval_seeds
@@ -39,6 +40,8 @@ from .seeds import eval_seeds
 Cell = tuple[str, str]
 EVAL_PARTIAL = "eval_cells.json"
 CHUNK_EXECUTION = ("first", "ensemble")
+#: The key of a cell's per-episode records in ``eval_cells.json`` (not in metrics.json's cells).
+PER_EPISODE = "per_episode"
 
 
 class Actor(Protocol):
@@ -137,6 +140,13 @@ class PolicyActor:
             self.record.append((self.agent, self.env, a[: self.record_left].cpu(), e[: self.record_left].cpu()))
             self.record_left -= min(self.record_left, a.shape[0])
         chunk = self.policy(a, e, self.agent, self.env).float().cpu()  # [B, H, A] normalised
+        if not torch.isfinite(chunk).all():
+            raise BenchError(
+                "the policy output a non-finite action (a NaN in its weights or in --init's trunk?); nothing more is "
+                "evaluated",
+                None,
+                f"cell {self.agent}:{self.env}",
+            )
         if self.chunk_execution == "first":
             step = chunk[:, 0]
         else:
@@ -159,16 +169,20 @@ class PolicyActor:
 def run_eval_episode(
     env: Any, actor: Actor, seed: int, max_steps: int, stop_at_success: bool = False
 ) -> dict[str, Any]:
-    """One episode; ``{"seed", "success_once", "success_at_end", "steps", "sim_s"}`` (``sim_s``: seconds inside
-    ``env.reset`` / ``env.step``, the simulator's share of the episode)."""
+    """One episode; ``{"seed", "success_once", "success_at_end", "steps", "sim_s", "first_action"}`` (``sim_s``:
+    seconds inside ``env.reset`` / ``env.step``, the simulator's share of the episode; ``first_action``: the action
+    executed at step 0, as floats)."""
     t = time.perf_counter()
     obs, info = env.reset(seed=seed)
     sim_s = time.perf_counter() - t
     actor.reset(env, seed)
     once = success = False
     steps = 0
+    first: list[float] | None = None
     while steps < max_steps:
         action = actor.act(env, obs)
+        if first is None:
+            first = _floats(action)
         t = time.perf_counter()
         obs, _, terminated, truncated, info = env.step(action)
         sim_s += time.perf_counter() - t
@@ -177,7 +191,19 @@ def run_eval_episode(
         once = once or success
         if (once and stop_at_success) or flag(truncated) or (flag(terminated) and not success):
             break
-    return {"seed": seed, "success_once": once, "success_at_end": success, "steps": steps, "sim_s": sim_s}
+    return {
+        "seed": seed,
+        "success_once": once,
+        "success_at_end": success,
+        "steps": steps,
+        "sim_s": sim_s,
+        "first_action": first,
+    }
+
+
+def _floats(action: Any) -> list[float]:
+    """An action as a list of Python floats (exact: a float32 is a double, and JSON keeps doubles)."""
+    return [float(v) for v in np.asarray(action).reshape(-1)]
 
 
 class _Slot:
@@ -190,14 +216,17 @@ class _Slot:
         self.steps = 0
         self.sim_s = 0.0
         self.once = self.success = False
+        self.first_action: list[float] | None = None
 
 
 def run_lockstep(
     envs: list[Any], actor: Any, seeds: list[int], max_steps: int, stop_at_success: bool = False
 ) -> list[dict[str, Any]]:
     """The episodes of ``seeds`` on ``len(envs)`` envs of one cell stepped together, so the policy runs once per
-    step for all of them (``actor.act_batch``). Each episode is exactly :func:`run_eval_episode`'s; the order
-    of results follows ``seeds``."""
+    step for all of them (``actor.act_batch``). Each episode runs :func:`run_eval_episode`'s loop from the same
+    reset; its actions equal the single-env ones up to the float rounding of a batched forward (a few ulps, which
+    contacts can amplify), so results are deterministic given the seeds and ``len(envs)`` (docs/training.md,
+    "Lockstep envs"). The order of results follows ``seeds``."""
     queue = list(seeds)
     results: dict[int, dict[str, Any]] = {}
     slots = [_Slot(e) for e in envs]
@@ -209,7 +238,7 @@ def run_lockstep(
             slot.obs, _ = slot.env.reset(seed=slot.seed)
             slot.sim_s = time.perf_counter() - t
             actor.reset(slot.env, slot.seed)
-            slot.steps, slot.once, slot.success = 0, False, False
+            slot.steps, slot.once, slot.success, slot.first_action = 0, False, False, None
 
     for slot in slots:
         start(slot)
@@ -217,6 +246,8 @@ def run_lockstep(
         active = [s for s in slots if s.seed is not None]
         actions = actor.act_batch([s.obs for s in active], [s.env for s in active])
         for slot, action in zip(active, actions, strict=True):
+            if slot.first_action is None:
+                slot.first_action = _floats(action)
             t = time.perf_counter()
             slot.obs, _, terminated, truncated, info = slot.env.step(action)
             slot.sim_s += time.perf_counter() - t
@@ -231,9 +262,17 @@ def run_lockstep(
                     "success_at_end": slot.success,
                     "steps": slot.steps,
                     "sim_s": slot.sim_s,
+                    "first_action": slot.first_action,
                 }
                 start(slot)
     return [results[s] for s in seeds]
+
+
+def episode_record(episode: dict[str, Any]) -> dict[str, Any]:
+    """What ``eval_cells.json`` keeps of one episode: its seed, outcomes, length and first action (no timings), so
+    that two evaluations can be compared episode by episode (tests/test_lockstep.py)."""
+    keys = ("seed", "success_once", "success_at_end", "steps", "first_action")
+    return {k: episode[k] for k in keys if k in episode}
 
 
 def cell_summary(episodes: list[dict[str, Any]]) -> dict[str, Any]:
@@ -263,21 +302,23 @@ def evaluate(
     progress: bool = True,
     console: Console | None = None,
     seed_set: str = "evaluation",
+    partial: str = EVAL_PARTIAL,
 ) -> tuple[dict[str, dict[str, Any]], float]:
     """Evaluate every cell; returns ``({"a4:e5": summary, ...}, eval_seconds)``.
 
     ``parallel_envs`` > 1 steps that many envs of a cell in lockstep for an actor with ``act_batch`` (a policy:
     one forward for all of them); the scripted experts run one env. With ``run_dir``, each finished cell is
-    saved to ``eval_cells.json`` and a rerun skips it (resumable; episodes are deterministic given the seed and
-    ``parallel_envs``, so the result is the same). ``seed_set`` picks the evaluation or the selection
-    episodes (:mod:`modp_bench.seeds`).
+    saved to ``eval_cells.json`` with its per-episode records (:func:`episode_record`, under ``per_episode``;
+    metrics.json gets the summary only) and a rerun skips it (resumable; episodes are deterministic given the
+    seed and ``parallel_envs``, so the result is the same). ``seed_set`` picks the evaluation or the selection
+    episodes (:mod:`modp_bench.seeds`). ``partial`` names the resumable file (another one per routing variant).
     """
     from .experts.core import quiet_maniskill
     from .grid.make import make_cell_env
     from .runtime import objects_frozen_for_gc
 
     quiet_maniskill()  # ManiSkill warns on every env build (no CUDA render device, actor poses) under the bar
-    partial_path = Path(run_dir) / EVAL_PARTIAL if run_dir is not None else None
+    partial_path = Path(run_dir) / partial if run_dir is not None else None
     settings = {"episodes": episodes, "stop_at_success": stop_at_success, "parallel_envs": parallel_envs}
     settings["seed_set"] = seed_set
     done = load_partial(partial_path, settings, {"seed_set": "evaluation"}) if partial_path is not None else {}
@@ -297,7 +338,7 @@ def evaluate(
         for agent, env_id in cells:
             key = cell_key(agent, env_id)
             if key in done:
-                results[key] = done[key]
+                results[key] = {k: v for k, v in done[key].items() if k != PER_EPISODE}
                 continue
             t0 = time.perf_counter()
             task = bar.add_task("eval", total=episodes, cell=key, info="")
@@ -329,7 +370,7 @@ def evaluate(
             results[key] = summary
             eval_s += summary["wall_s"]
             if partial_path is not None:
-                done[key] = summary
+                done[key] = {**summary, PER_EPISODE: [episode_record(e) for e in eps]}
                 save_partial(partial_path, settings, done)
     return results, eval_s
 

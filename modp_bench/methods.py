@@ -6,7 +6,7 @@ A method file (docs/training.md, "Method files")::
     method: hpt              # must equal the file name
     policy: hpt              # hpt | mlp | modp | expert or a plugin's policy (modp_bench/policies.py)
     plugin: my_policy.py     # optional: a Python file beside this YAML that registers its policy (docs/plugins.md)
-    interface: shared        # observation / action interface (modp_bench/interface.py): per-agent | shared
+    interface: shared        # observation / action interface (modp_bench/interface.py): per-agent | shared | proprio
     extends: hpt             # optional: deep-merge this file over another method's file (own model_sizes replace)
     base_method: hpt         # optional: the finished run this method builds on (MoDP's pi_base; any other
                              # policy continues training that run's weights)
@@ -32,19 +32,15 @@ import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import yaml
-
 from .errors import BenchError
-from .grid.config import load_yaml
+from .grid.config import load_yaml, parse_yaml
 
 if TYPE_CHECKING:
-    from .sections import EvalConfig
+    from .config import RunConfig
 
 #: The packaged method files: modp_bench/baselines, a link to the top-level baselines/ in a checkout (where this
 #: resolves to it) and a copy in an installed wheel.
 BASELINES_DIR = (Path(__file__).parent / "baselines").resolve()
-#: Policies with their own code path in ``run`` besides the registry of :mod:`modp_bench.policies`.
-SPECIAL_POLICIES = ("modp", "expert")
 #: Keys of a method file that are not part of the resolved config.
 _META = ("profiles", "model_sizes", "extends", "description", "steps_of")
 
@@ -125,7 +121,7 @@ def load_method(name: str, baselines: Path | None = None, _chain: tuple[str, ...
         load_plugin(path, own_plugin)
     from .policies import registered_policies
 
-    known = (*registered_policies(), *SPECIAL_POLICIES)
+    known = registered_policies()
     if raw.get("policy") not in known:
         raise BenchError(f"expected one of {', '.join(known)}, got {raw.get('policy')!r}", path, "policy")
     return raw, path
@@ -134,8 +130,10 @@ def load_method(name: str, baselines: Path | None = None, _chain: tuple[str, ...
 def parse_value(text: str, current: Any, file: Path, key: str) -> Any:
     """``text`` typed like ``current`` (the value the YAML already has at ``key``)."""
     try:
-        value = yaml.safe_load(text)
-    except yaml.YAMLError:
+        value = parse_yaml(text, file, f"--set {key}")
+    except BenchError as exc:
+        if not exc.message.startswith("malformed YAML"):  # too deep or an alias bomb: not a plain string either
+            raise
         value = text
     if isinstance(value, str) and isinstance(current, (int, float)) and not isinstance(current, bool):
         try:  # YAML 1.1 reads "1e-4" as a string
@@ -184,6 +182,7 @@ def resolve_method(
     episodes: int | None = None,
     overrides: dict[str, str] | None = None,
     baselines: Path | None = None,
+    _resolving: tuple[str, ...] = (),
 ) -> tuple[dict[str, Any], Path]:
     """The resolved config of ``name`` under ``profile`` (see the module docstring) and the method file's path."""
     raw, path = load_method(name, baselines)
@@ -198,7 +197,9 @@ def resolve_method(
     overrides = dict(overrides or {})
     if "model_size" in overrides:
         set_key(cfg, "model_size", overrides.pop("model_size"), path)
-    if cfg.get("policy") != "expert":
+    from .policies import get_policy_spec
+
+    if get_policy_spec(str(cfg.get("policy")), path).trains:
         size = cfg.get("model_size")
         if size not in sizes:
             raise BenchError(f"unknown model size {size!r} (known: {', '.join(sizes)})", path, "model_size")
@@ -214,11 +215,24 @@ def resolve_method(
     for key, text in overrides.items():
         set_key(cfg, key, text, path)
     if raw.get("steps_of"):
-        cfg.setdefault("train", {})["steps"] = _steps_of(str(raw["steps_of"]), name, profile, steps, overrides, path)
+        if not isinstance(raw["steps_of"], str):
+            raise BenchError(f"expected a method name, got {raw['steps_of']!r}", path, "steps_of")
+        if name in _resolving:
+            raise BenchError(f"steps_of / base_method cycle ({' -> '.join((*_resolving, name))})", path, "steps_of")
+        chain = (*_resolving, name)
+        cfg.setdefault("train", {})["steps"] = _steps_of(raw["steps_of"], name, profile, steps, overrides, path, chain)
     return cfg, path
 
 
-def _steps_of(other: str, name: str, profile: str, steps: int | None, overrides: dict[str, str], file: Path) -> int:
+def _steps_of(
+    other: str,
+    name: str,
+    profile: str,
+    steps: int | None,
+    overrides: dict[str, str],
+    file: Path,
+    chain: tuple[str, ...] = (),
+) -> int:
     """``steps_of: OTHER``: this method's ``train.steps`` such that its weights see as many optimiser steps in all
     as OTHER's do (OTHER's own plus its ``base_method`` chain's: MoDP's π_base + fine-tuning), less the steps its
     own ``base_method`` chain gives it, under the same profile, ``--steps`` and ``--set`` options. Continuing
@@ -227,19 +241,21 @@ def _steps_of(other: str, name: str, profile: str, steps: int | None, overrides:
     if other == name:
         raise BenchError("a method cannot take its steps from itself", file, "steps_of")
     mine = {k: v for k, v in overrides.items() if k.split(".")[0] in ("train", "model", "model_size")}
-    total = _chain_steps(other, profile, steps, mine, file)
+    total = _chain_steps(other, profile, steps, mine, file, chain)
     raw, _ = load_method(name)
     base = (deep_merge(raw, (raw.get("profiles") or {}).get(profile, {}))).get("base_method")
-    own = total - (_chain_steps(str(base), profile, steps, mine, file) if base else 0)
+    own = total - (_chain_steps(str(base), profile, steps, mine, file, chain) if base else 0)
     if own <= 0:
         raise BenchError(f"{other!r} trains no more steps than this method's base run ({total})", file, "steps_of")
     return own
 
 
-def _chain_steps(name: str, profile: str, steps: int | None, overrides: dict[str, str], file: Path) -> int:
+def _chain_steps(
+    name: str, profile: str, steps: int | None, overrides: dict[str, str], file: Path, chain: tuple[str, ...] = ()
+) -> int:
     """The optimiser steps ``name``'s weights see: its own plus its ``base_method`` chain's."""
     total, seen = 0, {name}
-    cfg, _ = resolve_method(name, profile, steps, None, overrides)
+    cfg, _ = resolve_method(name, profile, steps, None, overrides, _resolving=chain)
     while True:
         total += int((cfg.get("train") or {}).get("steps", 0))
         base = cfg.get("base_method")
@@ -248,39 +264,28 @@ def _chain_steps(name: str, profile: str, steps: int | None, overrides: dict[str
         if base in seen:
             raise BenchError(f"base_method cycle through {base!r}", file, "steps_of")
         seen.add(str(base))
-        cfg, _ = resolve_method(str(base), profile, steps, None, overrides)
+        cfg, _ = resolve_method(str(base), profile, steps, None, overrides, _resolving=chain)
 
 
-def check_config(cfg: dict[str, Any], file: Path | str) -> EvalConfig:
-    """Every typed section of a resolved method config (``eval``, ``data``, ``train``, ``model`` -- built once on
-    tiny dims -- and MoDP's ``modp``), before anything is written or trained; returns the ``eval`` section."""
-    from .sections import DataConfig, EvalConfig, typed_section
+def check_config(cfg: dict[str, Any], file: Path | str) -> RunConfig:
+    """The typed :class:`~modp_bench.config.RunConfig` of a resolved method config, every section checked
+    (the model built once on tiny dims) before anything is written or trained."""
+    from .config import load_run_config
+    from .policies import check_model, get_policy_spec
 
-    ev = typed_section(EvalConfig, cfg.get("eval"), file, "eval")
-    typed_section(DataConfig, cfg.get("data"), file, "data")
-    if cfg["policy"] != "expert":
-        from .policies import check_model
-        from .train import TrainConfig
-
-        TrainConfig.from_dict(cfg["train"], str(file))
-        check_model("hpt" if cfg["policy"] == "modp" else cfg["policy"], cfg["model"], file)
-    if cfg["policy"] == "modp":  # before its base run trains
-        from .models.modp import MoDPConfig
-
-        if not cfg.get("base_method"):
-            raise BenchError("policy modp builds on a finished HPT run: name it with base_method:", file, "base_method")
-
-        MoDPConfig.from_dict(cfg.get("modp"), str(file))
-    elif cfg.get("base_method") and cfg["policy"] != "expert":
+    run = load_run_config(cfg, file, get_policy_spec(str(cfg.get("policy")), file))
+    spec = run.spec
+    if spec.trains:
+        check_model(run.policy, run.model, file)
+    if run.base_method and spec.trains and spec.from_base is None:
         # Both files resolved without --set: the base run gets the same overrides, so they cannot split them.
-        base, _ = resolve_method(str(cfg["base_method"]), str(cfg.get("profile", "quick")))
-        if base.get("policy") != cfg["policy"] or base.get("model") != resolve_method(
-            str(cfg["method"]), str(cfg.get("profile", "quick"))
-        )[0].get("model"):
+        base, _ = resolve_method(run.base_method, run.profile)
+        own, _ = resolve_method(run.method, run.profile)
+        if base.get("policy") != run.policy or base.get("model") != own.get("model"):
             raise BenchError(
-                f"a {cfg['policy']} method continues its base run's weights: base_method {cfg['base_method']!r} must "
+                f"a {run.policy} method continues its base run's weights: base_method {run.base_method!r} must "
                 "have the same policy and model",
                 file,
                 "base_method",
             )
-    return ev
+    return run

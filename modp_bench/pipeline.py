@@ -1,27 +1,39 @@
-"""The run pipeline both suites share (docs/architecture.md, "Run folders"): building a registered policy
-(:mod:`modp_bench.policies`; MoDP on its base run; ``--init``'s pretrained trunk), training it on a dataset of
-cells, loading a finished run back, and the keys that close every metrics.json. The run folder itself is
-:mod:`modp_bench.run_folder`.
+"""The run pipeline (docs/architecture.md, "Run folders"): :func:`run` takes a :class:`Suite` and a
+:class:`RunRequest` through one sequence -- resolve the typed config, check every input, run the base run,
+write config.yaml, train, evaluate, write metrics.json -- and holds what that needs: building a registered policy
+(:mod:`modp_bench.policies`; ``--init``'s pretrained trunk), training it on a dataset of cells, loading a finished
+run back, and the keys that close every metrics.json. The run folder itself is :mod:`modp_bench.run_folder`.
 
-A suite is an adapter over this module: the grid (:mod:`modp_bench.run`: splits, ManiSkill cells, the lockstep
-harness) and MetaWorld (:mod:`modp_bench.metaworld_suite.run`: tasks, its env). Each gives the episodes of its
-cells, runs its base run when one is missing, evaluates, and writes the head of its metrics.
+The suites are adapters: the grid (:mod:`modp_bench.run`: splits, ManiSkill cells, the lockstep harness) and
+MetaWorld (:mod:`modp_bench.metaworld_suite.run`: tasks, its env).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import torch
 from rich.console import Console
 
 from . import provenance
+from .config import MAX_SEED, RunConfig, as_dict
 from .data.normalize import Normalizers
-from .errors import BenchError
-from .run_folder import complete_metrics, demos_differ
+from .errors import BenchError, check_out_dir
+from .policies import hook
+from .run_folder import (
+    METRICS,
+    check_run_dir,
+    complete_metrics,
+    demos_differ,
+    lock_run_dir,
+    write_config,
+    write_metrics,
+)
 
 
 def resolve_device(device: str) -> torch.device:
@@ -48,7 +60,7 @@ def trunk_state_from(ckpt: dict[str, Any]) -> tuple[dict[str, torch.Tensor], lis
     mlp.fc2}``; also a full policy state dict with a ``trunk.trunk.`` prefix). HPT's ``attn.bias_k/bias_v``
     and ``pre_transformer_layer`` have no counterpart here and are skipped (reported).
     """
-    from .train import CHECKPOINT_FORMAT
+    from .checkpoint import CHECKPOINT_FORMAT
 
     if ckpt.get("format") == CHECKPOINT_FORMAT:
         sd = ckpt["model"]
@@ -79,7 +91,7 @@ def trunk_state_from(ckpt: dict[str, Any]) -> tuple[dict[str, torch.Tensor], lis
 
 def load_pretrained_trunk(policy: torch.nn.Module, path: Path, console: Console) -> None:
     """``--init PATH``: copy a pretrained trunk into ``policy.trunk`` (``torch.load(weights_only=True)``)."""
-    from .train import load_checkpoint
+    from .checkpoint import load_checkpoint
 
     state, skipped = trunk_state_from(load_checkpoint(path))
     own = policy.trunk.state_dict()
@@ -111,43 +123,49 @@ def check_init(init: Path | None) -> None:
         return
     if not Path(init).is_file():
         raise BenchError("file not found", init, "--init")
-    from .train import load_checkpoint
+    from .checkpoint import load_checkpoint
 
     if not trunk_state_from(load_checkpoint(init))[0]:
         raise BenchError("no trunk weights found (expected HPT 'trunk.blocks.*' or a modp-bench checkpoint)", init)
 
 
 def build_policy(
-    cfg: dict[str, Any],
+    cfg: RunConfig,
     dims: tuple[dict, dict, dict],
     base: torch.nn.Module | None,
     method_file: Path,
     console: Console,
     sharing: dict | None = None,
 ) -> torch.nn.Module:
-    """The policy to train, built right after seeding every RNG with ``cfg["seed"]``: a registered policy
-    (:mod:`modp_bench.policies`; HPT with ``--init``'s pretrained trunk) or MoDP on π_base ``base``.
-    ``--freeze-trunk`` fixes the trunk's weights; inside MoDP those of π_base's trunk (the paper's "finetune"
-    column; the masks still follow Eq. 12)."""
-    from .policies import build_policy_model
+    """The policy to train, built right after seeding every RNG with ``cfg.seed``: a registered policy built from
+    its model section (with ``--init``'s pretrained trunk; continuing ``base`` where the method has a base run),
+    or one the registry turns ``base`` into (MoDP on π_base). ``--freeze-trunk`` fixes the trunk's weights
+    (inside MoDP those of π_base's trunk: the paper's "finetune" column; the masks still follow Eq. 12)."""
+    from .policies import build_policy_model, trunk_of
     from .train import seed_everything
 
-    seed_everything(int(cfg["seed"]))
-    if cfg["policy"] != "modp":
-        policy = build_policy_model(cfg["policy"], cfg["model"], dims, sharing, method_file)
+    seed_everything(int(cfg.seed))
+    spec = cfg.spec
+    if spec.from_base is None:
+        policy = build_policy_model(cfg.policy, cfg.model, dims, sharing, method_file)
         if base is not None:
             continue_base(policy, base, method_file)
-        if cfg["init"] is not None:
-            if cfg["policy"] != "hpt":
-                raise BenchError(f"--init loads an HPT trunk; policy {cfg['policy']!r} has none", None, "--init")
-            load_pretrained_trunk(policy, Path(cfg["init"]), console)
-        trunk = getattr(policy, "trunk", None)
+        if cfg.init is not None:
+            if trunk_of(policy) is None:
+                raise BenchError(f"--init loads a trunk; policy {cfg.policy!r} has none", None, "--init")
+            load_pretrained_trunk(policy, Path(cfg.init), console)
     else:
-        policy = modp_from_base(base, cfg, method_file)
-        trunk = policy.base.trunk
-    if cfg["freeze_trunk"]:
+        if base is None:
+            raise BenchError(
+                f"policy {cfg.policy} builds on a finished {spec.base_policy} run: name it with base_method:",
+                method_file,
+                "base_method",
+            )
+        policy = spec.from_base(base, cfg, method_file)
+    if cfg.freeze_trunk:
+        trunk = trunk_of(policy)
         if trunk is None:
-            raise BenchError(f"policy {cfg['policy']!r} has no trunk to freeze", None, "--freeze-trunk")
+            raise BenchError(f"policy {cfg.policy!r} has no trunk to freeze", None, "--freeze-trunk")
         for p in trunk.parameters():
             p.requires_grad_(False)
     return policy
@@ -166,11 +184,11 @@ def continue_base(policy: torch.nn.Module, base: torch.nn.Module, method_file: P
 
 
 def checkpoint_extra(
-    cfg: dict[str, Any], dims: tuple[dict, dict, dict], sharing: dict | None = None, demos: dict | None = None
+    cfg: RunConfig, dims: tuple[dict, dict, dict], sharing: dict | None = None, demos: dict | None = None
 ) -> dict[str, Any]:
     """What a checkpoint keeps besides the weights so that :func:`load_policy_run` can rebuild the policy, and
     the fingerprints of the demonstrations it is trained on (``demos``, checked on resume)."""
-    extra = {"model": dict(cfg["model"]), "dims": [dict(d) for d in dims], "policy": cfg["policy"]}
+    extra = {"model": as_dict(cfg.model), "dims": [dict(d) for d in dims], "policy": cfg.policy}
     if sharing is not None:
         extra["sharing"] = sharing
     if demos is not None:
@@ -181,7 +199,7 @@ def checkpoint_extra(
 def check_resumed_demos(run_dir: Path, demos: dict[str, str]) -> None:
     """Refuse to resume a checkpoint trained on other demonstrations than ``demos``: its policy would be a
     mixture of two collections that no metrics.json could name."""
-    from .train import CHECKPOINT
+    from .checkpoint import CHECKPOINT
 
     differ = demos_differ(run_dir, demos)
     if differ:
@@ -207,7 +225,7 @@ def train_summary(res: Any, console: Console) -> dict[str, Any]:
 
 
 def train_policy(
-    cfg: dict[str, Any],
+    cfg: RunConfig,
     method_file: Path,
     episodes: dict[tuple[str, str], list],
     base: tuple[torch.nn.Module, Normalizers] | None,
@@ -224,15 +242,14 @@ def train_policy(
     normalisers and :func:`train_summary`. ``make_on_log(policy, dataset)`` gives the trainer's ``on_log`` hook."""
     from .data.dataset import ChunkDataset
     from .data.store import cell_fingerprints
-    from .sections import DataConfig, typed_section
-    from .train import TrainConfig, train
+    from .train import train
 
-    train_cfg = TrainConfig.from_dict(cfg["train"], str(method_file))
-    val_episodes = typed_section(DataConfig, cfg.get("data"), method_file, "data").val_episodes
+    train_cfg = cfg.train
+    val_episodes = cfg.data.val_episodes
     base_policy, base_norm = base if base is not None else (None, None)
     demos = cell_fingerprints(episodes)
     check_resumed_demos(run_dir, demos)
-    dataset = ChunkDataset(episodes, int(cfg["model"]["horizon"]), val_episodes, base_norm, interface)
+    dataset = ChunkDataset(episodes, int(cfg.model.horizon), val_episodes, base_norm, interface)
     dims = dataset.dims()
     sharing = dataset.sharing()
     policy = build_policy(cfg, dims, base_policy, method_file, console, sharing)
@@ -253,23 +270,10 @@ def train_policy(
         extra_state=checkpoint_extra(cfg, dims, sharing, demos),
         progress=progress,
         console=console,
-        description=f"train {cfg['method']}",
+        description=f"train {cfg.method}",
         on_log=make_on_log(policy, dataset) if make_on_log is not None else None,
     )
-    return policy, dataset.normalizers, {**train_summary(res, console), "demos": demos}
-
-
-def base_run(
-    cfg: dict[str, Any], base_dir: Path, run_missing: Callable[[], Any], console: Console
-) -> tuple[torch.nn.Module, Normalizers]:
-    """The base run of a method with ``base_method:`` (MoDP's π_base, an HPT run; any other policy continues a
-    run of its own policy): the finished run in ``base_dir``, run first by ``run_missing()`` (the suite's own
-    ``run`` with the same options) when it is not complete."""
-    if complete_metrics(base_dir) is None:
-        console.print(f"{cfg['method']} needs its base run: running {cfg['base_method']} first ({base_dir})")
-        run_missing()
-    policy = "hpt" if cfg["policy"] == "modp" else str(cfg["policy"])
-    return load_policy_run(base_dir, torch.device(cfg["device"]), policy=policy)
+    return policy, dataset.normalizers, {**train_summary(res, console), "demos": demos, "dataset": dataset}
 
 
 def load_policy_run(
@@ -277,8 +281,8 @@ def load_policy_run(
 ) -> tuple[torch.nn.Module, Normalizers]:
     """Rebuild a finished run's policy and its normalisers from its checkpoint, which keeps the registered
     policy's name, model section, dims and sharing; with ``policy``, the run must have been trained as it."""
+    from .checkpoint import CHECKPOINT, load_checkpoint
     from .policies import build_policy_model
-    from .train import CHECKPOINT, load_checkpoint
 
     path = run_dir / CHECKPOINT
     ckpt = load_checkpoint(path, device)
@@ -290,19 +294,6 @@ def load_policy_run(
     model = build_policy_model(str(extra["policy"]), extra["model"], tuple(extra["dims"]), extra.get("sharing"), path)
     model.load_state_dict(ckpt["model"])
     return model.to(device).eval(), Normalizers.from_state_dict(ckpt["normalizers"])
-
-
-def modp_from_base(base: torch.nn.Module | None, cfg: dict[str, Any], method_file: Path) -> torch.nn.Module:
-    """``MoDPPolicy.from_base(base, cfg["modp"], source)`` (docs/architecture.md, "Policies")."""
-    if base is None:
-        raise BenchError(
-            "policy modp builds on a finished HPT run: name it with base_method:", method_file, "base_method"
-        )
-    try:
-        from .models.modp import MoDPPolicy
-    except ImportError as exc:
-        raise BenchError(f"MoDP is not available in this checkout ({exc})", None, "--method") from None
-    return MoDPPolicy.from_base(base, cfg.get("modp") or {}, source=str(method_file))
 
 
 def metrics_tail(
@@ -368,3 +359,343 @@ def done_line(
         f"train {train_info['train_s']:.0f} s ({train_info['samples_per_s']:.0f} samples/s), eval {eval_s:.0f} s"
         f"{rate}; wrote {metrics_path}"
     )
+
+
+# -- the run: one sequence, a suite adapter per benchmark ------------------------------------------------------
+@dataclass(frozen=True)
+class RunRequest:
+    """What ``modp-bench run`` was asked for (each suite reads the options it has; the rest are ignored)."""
+
+    method: str
+    seed: int = 0
+    profile: str = "quick"
+    steps: int | None = None
+    episodes: int | None = None
+    out: Path | None = None
+    demos: Path | None = None
+    init: Path | None = None
+    freeze_trunk: bool = False
+    overrides: dict[str, str] = field(default_factory=dict)
+    device: str = "auto"
+    # grid
+    group: str = "cross-domain"
+    protocol: str = "canonical"
+    splits_dir: Path = Path("splits")
+    grid_path: Path | None = None
+    # MetaWorld
+    tasks: str = "mt21"
+    #: the methods whose base runs led here (a ``base_method`` cycle is refused)
+    chain: tuple[str, ...] = ()
+
+
+@dataclass
+class RunPlan:
+    """A run checked and laid out by its suite before anything is written: the config with the run's record,
+    the run folder, the cells to train on and to evaluate, and the suite's own state (``world``: the grid,
+    ``interface``: its observation interface)."""
+
+    cfg: RunConfig
+    method_file: Path
+    run_dir: Path
+    train_cells: list[tuple[str, str]]
+    eval_cells: list[tuple[str, str]]
+    device: torch.device
+    title: str
+    world: Any = None
+    interface: Any = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+class Suite(Protocol):
+    """A benchmark the pipeline runs: the grid (:mod:`modp_bench.run`) or MetaWorld
+    (:mod:`modp_bench.metaworld_suite.run`)."""
+
+    name: str
+    #: what a training cell is called in messages ("training cells", "tasks")
+    unit: str
+    #: where runs go without ``--out``
+    default_runs: Path
+
+    def resolve(self, request: RunRequest) -> tuple[RunConfig, Path]:
+        """The typed config of ``request.method`` under this suite, every value checked."""
+
+    def plan(self, request: RunRequest, cfg: RunConfig, method_file: Path) -> RunPlan:
+        """Every input checked (splits or tasks, demonstrations, devices) and the run laid out."""
+
+    def run_dir(self, request: RunRequest) -> Path:
+        """The run folder of ``request``."""
+
+    def load_episodes(self, plan: RunPlan) -> dict[tuple[str, str], list]:
+        """The demonstrations of ``plan.train_cells``."""
+
+    def check_base(self, plan: RunPlan, base_dir: Path) -> None:
+        """Refuse a base run that does not fit this run (other tasks, ...)."""
+
+    def before_training(self, plan: RunPlan, episodes: dict, console: Console) -> dict[str, Any]:
+        """Anything the suite does before the trainer starts (reusing a sibling's training); returns entries
+        for the training summary."""
+
+    def on_log(self, plan: RunPlan) -> Callable[[torch.nn.Module, Any], Callable[[dict[str, Any]], None]] | None:
+        """The trainer's ``on_log`` hook factory, or None."""
+
+    def actors(
+        self, plan: RunPlan, policy: torch.nn.Module, normalizers: Normalizers, record: list | None
+    ) -> Callable[[str, str], Any]:
+        """``make(agent, env)``: the trained policy acting in one cell."""
+
+    def evaluate(
+        self,
+        plan: RunPlan,
+        make_actor: Callable[[str, str], Any],
+        console: Console,
+        progress: bool,
+        partial: str | None = None,
+    ) -> tuple[dict[str, dict[str, Any]], float]:
+        """Every evaluation cell (resuming finished ones from the file ``partial``, else the suite's own); the
+        cells' summaries and the evaluation seconds."""
+
+    def load_eval_episodes(self, plan: RunPlan) -> dict[tuple[str, str], list]:
+        """Demonstrations of the evaluation cells where there are any (for action errors), else empty."""
+
+    def metrics(
+        self, plan: RunPlan, cells: dict[str, dict[str, Any]], train_info: dict[str, Any], eval_s: float
+    ) -> dict[str, Any]:
+        """metrics.json (its head, then :func:`metrics_tail`)."""
+
+    def print_results(self, console: Console, title: str, cells: dict[str, dict[str, Any]]) -> None:
+        """The per-cell table at the end of a run."""
+
+    def collect(self, **options: Any) -> None:
+        """``modp-bench collect``: the suite's demonstrations (``cells`` or ``tasks``, ``episodes``, ``workers``,
+        ``out``, ``grid_path``; each suite reads its own)."""
+
+    def report(self, runs: Path | None, out: Path | None) -> None:
+        """``modp-bench report``: the suite's leaderboard from its run folders."""
+
+
+def run(suite: Suite, request: RunRequest, console: Console | None = None, progress: bool = True) -> dict[str, Any]:
+    """Train ``request.method`` on the suite's training cells and evaluate it: resolve -> check -> base run ->
+    write config -> train -> evaluate -> metrics (docs/architecture.md, "Run folders"). Returns metrics.json's
+    dict; a complete run is reported and skipped."""
+    console = console or Console()
+    if not 0 <= int(request.seed) <= MAX_SEED:
+        raise BenchError(f"must be in [0, {MAX_SEED}], got {request.seed}", None, "--seed")
+    cfg, method_file = suite.resolve(request)
+    spec = cfg.spec
+    if suite.name not in spec.suites:
+        raise BenchError(
+            f"policy {cfg.policy!r} runs on the {', '.join(spec.suites)} suite only", method_file, "--method"
+        )
+    check_out_dir(request.out if request.out is not None else suite.default_runs, "--out")
+    plan = suite.plan(request, cfg, method_file)
+    cfg = plan.cfg
+    done = check_run_dir(plan.run_dir, cfg.to_dict(), console)
+    if done is not None:
+        return done
+    base = None
+    if cfg.base_method and spec.trains:  # before this run's folder is locked: the base run locks its own
+        base = _base_run(suite, request, plan, console, progress)
+    with lock_run_dir(plan.run_dir):
+        done = check_run_dir(plan.run_dir, cfg.to_dict(), console)  # another run may have finished it meanwhile
+        if done is not None:
+            return done
+        return _train_and_evaluate(suite, plan, base, console, progress)
+
+
+def _train_and_evaluate(
+    suite: Suite, plan: RunPlan, base: tuple[torch.nn.Module, Normalizers] | None, console: Console, progress: bool
+) -> dict[str, Any]:
+    """The part of :func:`run` that writes the run folder (under its lock)."""
+    cfg, method_file, spec = plan.cfg, plan.method_file, plan.cfg.spec
+    episodes = suite.load_episodes(plan) if spec.trains else {}
+    write_config(plan.run_dir, cfg.to_dict(), method_file)
+    console.print(f"[bold]{cfg.method}[/] {plan.title}: {plan.run_dir}")
+    for w in plan.extra.get("warnings", ()):
+        console.print(f"[yellow]split warning:[/] {w}")
+
+    record: list | None = None
+    policy = None
+    train_info: dict[str, Any] = {"train_s": 0.0, "samples_per_s": 0.0, "final": {}, "resumed_from": None}
+    if spec.trains:
+        reused = suite.before_training(plan, episodes, console)
+        on_log = suite.on_log(plan)
+        policy, normalizers, train_info = train_policy(
+            cfg, method_file, episodes, base, plan.run_dir, plan.device, console, progress, plan.interface,
+            unit=suite.unit, make_on_log=on_log,
+        )  # fmt: skip
+        train_info.update(reused)
+        record = [] if hook(policy, "diagnostics") is not None else None
+        make_actor = suite.actors(plan, policy, normalizers, record)
+    else:
+        make_actor = spec.make_actor(plan.world)
+
+    cells, eval_s = suite.evaluate(plan, make_actor, console, progress)
+    metrics = suite.metrics(plan, cells, train_info, eval_s)
+    if record:
+        metrics["diagnostics"] = policy_diagnostics(policy, record)
+    variants = hook(policy, "evaluation_variants")
+    if variants is not None:
+        metrics["mechanism"] = mechanism_check(
+            suite, plan, policy, variants(), make_actor, cells, train_info["dataset"], console, progress
+        )
+    write_metrics(plan.run_dir, metrics)
+    if "diagnostics" in metrics:
+        from .diagnostics import heatmap_from_metrics
+
+        png = heatmap_from_metrics(plan.run_dir / METRICS)
+        d = metrics["diagnostics"]
+        console.print(
+            f"prototypes over {d['samples']} evaluation inputs ({', '.join(d['cells'])}): agent NMI "
+            f"{d['agent_purity']['nmi']:.2f}, env NMI {d['env_purity']['nmi']:.2f}; heatmap {png}"
+        )
+    if "mechanism" in metrics:
+        console.print(mechanism_line(metrics["mechanism"]))
+    suite.print_results(console, f"{cfg.method} - {plan.title}", metrics["cells"])
+    console.print(done_line(train_info, eval_s, plan.run_dir / METRICS, metrics["timing"]))
+    return metrics
+
+
+def _base_run(
+    suite: Suite, request: RunRequest, plan: RunPlan, console: Console, progress: bool
+) -> tuple[torch.nn.Module, Normalizers]:
+    """The base run of a method with ``base_method:`` (MoDP's π_base; any other policy continues a run of its
+    own policy): the finished run of the same suite, group or mode and seed, run first when it is not complete,
+    with the same options and the ``--set`` overrides that are not the method's own sections (``modp.*``)."""
+    cfg = plan.cfg
+    base_method = str(cfg.base_method)
+    if base_method in (*request.chain, request.method):
+        cycle = " -> ".join((*request.chain, request.method, base_method))
+        raise BenchError(f"base_method cycle ({cycle})", plan.method_file, "base_method")
+    own = tuple(f"{s}." for s in cfg.spec.sections)
+    base_request = dataclasses.replace(
+        request,
+        method=base_method,
+        overrides={k: v for k, v in request.overrides.items() if not k.startswith(own)} if own else request.overrides,
+        chain=(*request.chain, request.method),
+    )
+    base_dir = suite.run_dir(base_request)
+    if complete_metrics(base_dir) is None:
+        console.print(f"{cfg.method} needs its base run: running {base_method} first ({base_dir})")
+        run(suite, base_request, console, progress)
+    suite.check_base(plan, base_dir)
+    return load_policy_run(base_dir, plan.device, policy=cfg.spec.base_policy or cfg.policy)
+
+
+def policy_diagnostics(policy: torch.nn.Module, record: list) -> dict[str, Any]:
+    """The policy's ``diagnostics`` hook over the inputs recorded during evaluation, in batches of one cell
+    each. Cells whose evaluation was resumed from a partial file were not rerun and so contribute nothing;
+    ``cells`` lists those that did."""
+    from .grid.config import cell_key
+
+    by_cell: dict[tuple[str, str], list] = {}
+    for agent, env, a, e in record:
+        by_cell.setdefault((agent, env), []).append((a, e))
+    batches = [
+        (agent, env, torch.cat([a for a, _ in parts]), torch.cat([e for _, e in parts]))
+        for (agent, env), parts in sorted(by_cell.items())
+    ]
+    with torch.inference_mode():
+        diag = policy.diagnostics(batches)
+    diag["cells"] = [cell_key(agent, env) for agent, env in sorted(by_cell)]
+    diag["source"] = "evaluation inputs of the held-out cells (first 2000 per cell)"
+    return diag
+
+
+# -- the mechanism check: a policy evaluated again under its variants (MoDP's routings) -------------------------
+def _success_summary(cells: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    from .stats import wilson_interval
+
+    k = sum(int(c["successes_once"]) for c in cells.values())
+    n = sum(int(c["episodes"]) for c in cells.values())
+    lo, hi = wilson_interval(k, n) if n else (0.0, 0.0)
+    return {
+        "successes": k,
+        "episodes": n,
+        "success": k / n if n else 0.0,
+        "ci95": [round(lo, 4), round(hi, 4)],
+        "cells": {key: int(c["successes_once"]) for key, c in cells.items()},
+    }
+
+
+def _action_loss(policy: torch.nn.Module, batches: list[dict], device: torch.device) -> float | None:
+    """The imitation part of ``compute_loss`` (``logs["action_loss"]``, else the loss) on fixed batches."""
+    from .data.dataset import to_device
+
+    if not batches:
+        return None
+    was_training = policy.training
+    policy.eval()
+    try:
+        with torch.no_grad():
+            loss, logs = policy.compute_loss(to_device(batches, device))
+    finally:
+        policy.train(was_training)
+    return float(logs.get("action_loss", float(loss)))
+
+
+def mechanism_check(
+    suite: Suite,
+    plan: RunPlan,
+    policy: torch.nn.Module,
+    variants: dict[str, Any],
+    make_actor: Callable[[str, str], Any],
+    cells: dict[str, dict[str, Any]],
+    dataset: Any,
+    console: Console,
+    progress: bool,
+) -> dict[str, Any]:
+    """Success and action error of the run under its learned behaviour and under each of the policy's
+    ``evaluation_variants`` (MoDP: uniform routing over all pairs, another training cell's routing), on the
+    evaluation cells (resumable: one partial file per variant) and on the training cells' validation batches;
+    ``routing_acts`` says whether the learned success lies outside the uniform one's 95% interval and vice versa
+    (docs/method.md, "The mechanism check")."""
+    from .data.dataset import ChunkDataset
+
+    train_val = dataset.val_batches()
+    heldout_val: list[dict] = []
+    eval_episodes = suite.load_eval_episodes(plan)
+    if eval_episodes:
+        try:
+            heldout_val = ChunkDataset(
+                eval_episodes, int(plan.cfg.model.horizon), 2, dataset.normalizers, plan.interface
+            ).val_batches()
+        except KeyError:  # a cell the normalisers do not know
+            heldout_val = []
+    out: dict[str, Any] = {
+        "learned": {
+            **_success_summary(cells),
+            "action_loss_train": _action_loss(policy, train_val, plan.device),
+            "action_loss_eval_cells": _action_loss(policy, heldout_val, plan.device),
+        }
+    }
+    diag = hook(policy, "diagnostics")
+    if diag is not None and train_val:
+        batches = [(b["agent"], b["env"], b["agent_obs"], b["env_obs"]) for b in train_val]
+        with torch.inference_mode():
+            out["diagnostics_train"] = diag([(a, e, x.to(plan.device), y.to(plan.device)) for a, e, x, y in batches])
+    for name, ctx in variants.items():
+        console.print(f"mechanism check: evaluating under {name} routing")
+        with ctx:
+            v_cells, _ = suite.evaluate(plan, make_actor, console, progress, partial=f"eval_cells_{name}.json")
+            out[name] = {
+                **_success_summary(v_cells),
+                "action_loss_train": _action_loss(policy, train_val, plan.device),
+                "action_loss_eval_cells": _action_loss(policy, heldout_val, plan.device),
+            }
+    info = hook(policy, "variant_info")
+    if info is not None:
+        out["variant_info"] = info()
+    if "uniform" in out:
+        a, b = out["learned"]["ci95"], out["uniform"]["ci95"]
+        out["routing_acts"] = bool(a[0] > b[1] or b[0] > a[1])
+    return out
+
+
+def mechanism_line(mech: dict[str, Any]) -> str:
+    """One line of the mechanism check for the end of a run."""
+    parts = [f"{k} {v['success']:.2f} [{v['ci95'][0]:.2f}, {v['ci95'][1]:.2f}]" for k, v in mech.items()
+             if isinstance(v, dict) and "ci95" in v]  # fmt: skip
+    verdict = ""
+    if "routing_acts" in mech:
+        verdict = "; routing acts" if mech["routing_acts"] else "; routing does nothing (learned = uniform)"
+    return "mechanism check, success on the evaluation cells: " + ", ".join(parts) + verdict

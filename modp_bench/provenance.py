@@ -6,7 +6,7 @@ import platform
 import shlex
 import subprocess
 import sys
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from importlib import metadata
 
 from .runtime import REPO_ROOT
@@ -67,7 +67,7 @@ def collect(command: str | None = None) -> dict:
     return {
         "command": command or command_line(),
         "commit": git_commit(),
-        "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "date": datetime.now(UTC).isoformat(timespec="seconds"),
         "versions": package_versions(),
         "machine": machine(),
     }

@@ -1,6 +1,5 @@
-"""``modp-bench run``: resolve a method's config, train it on a split's training cells, evaluate it on the
-held-out cells, write the run folder (docs/architecture.md, "Run folders"). The grid suite's adapter over
-:mod:`modp_bench.pipeline`: splits, ManiSkill cells and the lockstep harness.
+"""The grid suite of ``modp-bench run`` (:class:`GridSuite`, an adapter for :func:`modp_bench.pipeline.run`):
+a method trained on a split's training cells and evaluated on its held-out cells, in lockstep ManiSkill envs.
 
 ``results/runs/<protocol>/<group>/<method>/seed<k>/`` holds ``config.yaml`` (the resolved config, written
 first), ``train_log.csv``, ``checkpoint.pt``, ``eval_cells.json`` (cells evaluated so far) and, last,
@@ -17,13 +16,14 @@ from typing import Any
 import torch
 from rich.console import Console
 
+from .config import RunConfig
 from .data.normalize import Normalizers
 from .data.store import cell_fingerprints
 from .errors import BenchError
-from .grid.config import Grid, cell_key, load_grid
+from .grid.config import Grid, cell_key, check_sim_backend, load_grid
 from .methods import check_config, resolve_method
-from .pipeline import base_run, check_init, done_line, metrics_tail, resolve_device, train_policy
-from .run_folder import METRICS, check_run_dir, reuse_training, write_config, write_metrics
+from .pipeline import RunPlan, RunRequest, check_init, metrics_tail, resolve_device
+from .run_folder import reuse_training
 
 Cell = tuple[str, str]
 DEFAULT_RUNS = Path("results/runs")
@@ -48,10 +48,6 @@ def parse_eval_cells(text: str, test: list[Cell], grid: Grid, file: Path) -> lis
 
 
 # -- demonstrations ---------------------------------------------------------------------------------------------
-def training_cells(cfg: dict[str, Any], split: Any) -> list[Cell]:
-    return list(split.train) + (list(split.test) if cfg.get("train_on_test") else [])
-
-
 def check_demos(demos: Path, cells: list[Cell], grid: Grid, grid_path: Path | None = None) -> None:
     """All cells without demonstrations at once, with the collect command to run, then every cell's metadata
     (truncated, foreign or not UTF-8: one line naming the file) -- before anything is written."""
@@ -111,259 +107,166 @@ def policy_actor_factory(
     return make
 
 
-def expert_actor_factory(grid: Grid):
-    from .experts import expert_for
+# -- the suite --------------------------------------------------------------------------------------------------
+class GridSuite:
+    """The 5x5 ManiSkill grid as a :class:`~modp_bench.pipeline.Suite`: a split's training cells, its held-out
+    cells evaluated in lockstep."""
 
-    def make(agent: str, env: str):
-        return expert_for(grid, agent, env)
+    name = "grid"
+    unit = "training cells"
+    default_runs = DEFAULT_RUNS
 
-    return make
-
-
-# -- the command ------------------------------------------------------------------------------------------------
-def run_cmd(
-    method: str,
-    group: str,
-    suite: str = "grid",
-    protocol: str = "canonical",
-    seed: int = 0,
-    profile: str = "quick",
-    steps: int | None = None,
-    episodes: int | None = None,
-    out: Path | None = None,
-    demos: Path | None = None,
-    splits_dir: Path = Path("splits"),
-    init: Path | None = None,
-    freeze_trunk: bool = False,
-    overrides: dict[str, str] | None = None,
-    device: str = "auto",
-    grid_path: Path | None = None,
-    console: Console | None = None,
-    progress: bool = True,
-) -> dict[str, Any]:
-    """Train ``method`` on the split's training cells and evaluate it; returns the metrics dict (the grid suite;
-    ``modp-bench run --suite metaworld`` goes to :func:`modp_bench.metaworld_suite.run.run_metaworld`)."""
-    if suite != "grid":
-        raise BenchError(f"unknown suite {suite!r} (known: grid, metaworld)", None, "--suite")
-    from .splits import load_split, normalize_group, normalize_protocol, split_path
-
-    console = console or Console()
-    group = normalize_group(group)
-    protocol = normalize_protocol(protocol)
-    if seed < 0:
-        raise BenchError("must be non-negative", None, "--seed")
-    cfg, method_file = resolve_method(method, profile, steps, episodes, overrides)
-    grid = load_grid(grid_path)
-    split = load_split(split_path(splits_dir, protocol, group), grid)
-
-    ev = check_config(cfg, method_file)  # every section, before anything is written or trained
-    interface = None
-    if cfg["policy"] != "expert":
-        from .interface import get_interface
-
-        interface = get_interface(str(cfg.get("interface", "per-agent")), grid, str(method_file))
-        for a, e in training_cells(cfg, split) + list(split.test):
-            interface.agent_key(a), interface.env_key(e)  # an agent family or env the interface lacks: BenchError
-    eval_cells = parse_eval_cells(ev.cells, list(split.test), grid, method_file)
-    dev = resolve_device(device)
-    check_init(init)
-    demos = Path(demos) if demos is not None else DEFAULT_DEMOS
-    out = Path(out) if out is not None else DEFAULT_RUNS
-
-    cfg.update(
-        suite="grid",
-        protocol=protocol,
-        group=group,
-        seed=int(seed),
-        init=str(init) if init is not None else None,
-        freeze_trunk=bool(freeze_trunk),
-        grid={"name": grid.name, "hash": grid.hash()},
-        split={
-            "hash": split.split_hash(),
-            "train": [cell_key(*c) for c in split.train],
-            "test": [cell_key(*c) for c in split.test],
-        },
-        eval_cells=[cell_key(*c) for c in eval_cells],
-        demos=str(demos),
-        device=str(dev),
-    )
-    if "train" in cfg:
-        cfg["train"]["seed"] = int(seed)
-    run_dir = run_dir_of(out, protocol, group, method, seed)
-    done = check_run_dir(run_dir, cfg, console)
-    if done is not None:
-        return done
-    if cfg["policy"] != "expert":
-        check_demos(demos, training_cells(cfg, split), grid, grid_path)
-    write_config(run_dir, cfg, method_file)
-    console.print(f"[bold]{method}[/] on {protocol}/{group} seed {seed}: {run_dir}")
-    for w in split.warnings:
-        console.print(f"[yellow]split warning:[/] {w}")
-
-    policy_kind = cfg["policy"]
-    record: list | None = None
-    train_info: dict[str, Any] = {"train_s": 0.0, "samples_per_s": 0.0, "final": {}, "resumed_from": None}
-    if policy_kind == "expert":
-        make_actor = expert_actor_factory(grid)
-        train_steps = 0
-    else:
-        base_args = {
-            "steps": steps,
-            "overrides": overrides,
-            "init": init,
-            "freeze_trunk": freeze_trunk,
-            "splits_dir": splits_dir,
-            "grid_path": grid_path,
-        }
-        policy, normalizers, train_info = _train_policy(
-            cfg, method_file, split, grid, demos, run_dir, dev, out, console, progress, base_args, interface
+    def resolve(self, request: RunRequest) -> tuple[RunConfig, Path]:
+        cfg, method_file = resolve_method(
+            request.method, request.profile, request.steps, request.episodes, request.overrides
         )
-        record = [] if hasattr(policy, "diagnostics") else None
-        make_actor = policy_actor_factory(
-            policy, normalizers, dev, record, interface, ev.chunk_execution, ev.ensemble_decay
+        return check_config(cfg, method_file), method_file
+
+    def run_dir(self, request: RunRequest) -> Path:
+        from .splits import normalize_group, normalize_protocol
+
+        out = Path(request.out) if request.out is not None else DEFAULT_RUNS
+        group, protocol = normalize_group(request.group), normalize_protocol(request.protocol)
+        return run_dir_of(out, protocol, group, request.method, int(request.seed))
+
+    def plan(self, request: RunRequest, cfg: RunConfig, method_file: Path) -> RunPlan:
+        from .splits import load_split, normalize_group, normalize_protocol, split_path
+
+        group, protocol = normalize_group(request.group), normalize_protocol(request.protocol)
+        grid = load_grid(request.grid_path)
+        check_sim_backend(grid)
+        split = load_split(split_path(request.splits_dir, protocol, group), grid)
+        interface = None
+        train_cells = list(split.train) + (list(split.test) if cfg.train_on_test else [])
+        if cfg.spec.trains:
+            from .interface import get_interface
+
+            interface = get_interface(str(cfg.interface or "per-agent"), grid, str(method_file))
+            for a, e in train_cells + list(split.test):
+                interface.agent_key(a), interface.env_key(e)  # an agent family or env the interface lacks
+        eval_cells = parse_eval_cells(cfg.eval.cells, list(split.test), grid, method_file)
+        dev = resolve_device(request.device)
+        check_init(request.init)
+        demos = Path(request.demos) if request.demos is not None else DEFAULT_DEMOS
+        cfg = cfg.with_run(
+            protocol=protocol,
+            group=group,
+            seed=int(request.seed),
+            init=str(request.init) if request.init is not None else None,
+            freeze_trunk=bool(request.freeze_trunk),
+            grid={"name": grid.name, "hash": grid.hash()},
+            split={
+                "hash": split.split_hash(),
+                "train": [cell_key(*c) for c in split.train],
+                "test": [cell_key(*c) for c in split.test],
+            },
+            eval_cells=[cell_key(*c) for c in eval_cells],
+            demos=str(demos),
+            device=str(dev),
+            suite="grid",
         )
-        train_steps = int(cfg["train"]["steps"])
-
-    from .evaluate import evaluate, results_table
-
-    cells, eval_s = evaluate(
-        grid,
-        eval_cells,
-        make_actor,
-        ev.episodes,
-        stop_at_success=ev.stop_at_success,
-        parallel_envs=ev.parallel_envs,
-        run_dir=run_dir,
-        progress=progress,
-        console=console,
-        seed_set=ev.seeds,
-    )
-    metrics = _metrics(cfg, split, grid, profile, train_steps, cells, train_info, eval_s)
-    if record:
-        metrics["diagnostics"] = _prototype_diagnostics(policy, record)
-    write_metrics(run_dir, metrics)
-    if "diagnostics" in metrics:
-        from .diagnostics import heatmap_from_metrics
-
-        png = heatmap_from_metrics(run_dir / METRICS)
-        d = metrics["diagnostics"]
-        console.print(
-            f"prototypes over {d['samples']} evaluation inputs ({', '.join(d['cells'])}): agent NMI "
-            f"{d['agent_purity']['nmi']:.2f}, env NMI {d['env_purity']['nmi']:.2f}; heatmap {png}"
+        plan = RunPlan(
+            cfg=cfg,
+            method_file=method_file,
+            run_dir=self.run_dir(request),
+            train_cells=train_cells if cfg.spec.trains else [],
+            eval_cells=eval_cells,
+            device=dev,
+            title=f"{protocol}/{group} - seed {request.seed}",
+            world=grid,
+            interface=interface,
+            extra={"split": split, "grid_path": request.grid_path, "warnings": list(split.warnings)},
         )
-    console.print(results_table(f"{method} - {protocol}/{group} - seed {seed}", metrics["cells"]))
-    console.print(done_line(train_info, eval_s, run_dir / METRICS, metrics["timing"]))
-    return metrics
+        if cfg.spec.trains:
+            check_demos(demos, plan.train_cells, grid, request.grid_path)
+        return plan
 
+    def load_episodes(self, plan: RunPlan) -> dict[Cell, list]:
+        return load_demos(
+            Path(str(plan.cfg.demos)), plan.train_cells, plan.world, plan.extra["grid_path"], plan.interface
+        )
 
-def _train_policy(
-    cfg: dict[str, Any],
-    method_file: Path,
-    split: Any,
-    grid: Grid,
-    demos: Path,
-    run_dir: Path,
-    dev: torch.device,
-    out: Path,
-    console: Console,
-    progress: bool,
-    base_args: dict[str, Any],
-    interface: Any = None,
-) -> tuple[torch.nn.Module, Normalizers, dict[str, Any]]:
-    """The split's training cells through :func:`modp_bench.pipeline.train_policy`, on the base run where the
-    method names one."""
-    episodes = load_demos(demos, training_cells(cfg, split), grid, base_args["grid_path"], interface)
-    base = _base_run(cfg, demos, out, console, progress, base_args) if cfg.get("base_method") else None
-    sibling = reuse_training(run_dir, cfg, console, cell_fingerprints(episodes))
-    policy, normalizers, info = train_policy(
-        cfg, method_file, episodes, base, run_dir, dev, console, progress, interface
-    )
-    if sibling is not None:  # this run did not train: its cost is its evaluation (the sibling's metrics hold the rest)
-        info.update(train_s=0.0, samples_per_s=0.0, trained_in=sibling.relative_to(out).as_posix())
-    return policy, normalizers, info
+    def check_base(self, plan: RunPlan, base_dir: Path) -> None:
+        return None
 
+    def before_training(self, plan: RunPlan, episodes: dict, console: Console) -> dict[str, Any]:
+        sibling = reuse_training(plan.run_dir, plan.cfg.to_dict(), console, cell_fingerprints(episodes))
+        if sibling is None:
+            return {}
+        # this run did not train: its cost is its evaluation (the sibling's metrics hold the rest)
+        runs_root = plan.run_dir.parent.parent.parent.parent
+        return {"train_s": 0.0, "samples_per_s": 0.0, "trained_in": sibling.relative_to(runs_root).as_posix()}
 
-def _base_run(
-    cfg: dict[str, Any],
-    demos: Path,
-    out: Path,
-    console: Console,
-    progress: bool,
-    base_args: dict[str, Any],
-) -> tuple[torch.nn.Module, Normalizers]:
-    """π_base: the ``base_method`` run of the same protocol / group / seed (run first if not complete).
+    def on_log(self, plan: RunPlan):
+        return None
 
-    The base run gets the same ``--steps``, ``--init``, ``--freeze-trunk`` and the ``--set`` overrides that are
-    not MoDP's own (``modp.*``), so ``modp-bench run --method hpt`` with those options finds it complete."""
-    base_dir = run_dir_of(out, cfg["protocol"], cfg["group"], str(cfg["base_method"]), int(cfg["seed"]))
+    def actors(self, plan: RunPlan, policy: torch.nn.Module, normalizers: Normalizers, record: list | None):
+        ev = plan.cfg.eval
+        return policy_actor_factory(
+            policy, normalizers, plan.device, record, plan.interface, ev.chunk_execution, ev.ensemble_decay
+        )
 
-    def run_missing() -> None:
-        run_cmd(
-            method=str(cfg["base_method"]),
-            group=cfg["group"],
-            protocol=cfg["protocol"],
-            seed=int(cfg["seed"]),
-            profile=cfg["profile"],
-            episodes=int(cfg["eval"]["episodes"]),
-            steps=base_args["steps"],
-            out=out,
-            demos=demos,
-            init=base_args["init"],
-            freeze_trunk=base_args["freeze_trunk"],
-            overrides={k: v for k, v in (base_args["overrides"] or {}).items() if not k.startswith("modp.")},
-            device=cfg["device"],
-            splits_dir=base_args["splits_dir"],
-            grid_path=base_args["grid_path"],
-            console=console,
+    def load_eval_episodes(self, plan: RunPlan) -> dict[Cell, list]:
+        from .data.store import cell_paths
+
+        demos = Path(str(plan.cfg.demos))
+        have = [c for c in plan.eval_cells if cell_paths(demos, *c).h5.exists()]
+        return load_demos(demos, have, plan.world, plan.extra["grid_path"], plan.interface) if have else {}
+
+    def evaluate(self, plan: RunPlan, make_actor, console: Console, progress: bool, partial: str | None = None):
+        from .evaluate import EVAL_PARTIAL, evaluate
+
+        ev = plan.cfg.eval
+        return evaluate(
+            plan.world,
+            plan.eval_cells,
+            make_actor,
+            ev.episodes,
+            stop_at_success=ev.stop_at_success,
+            parallel_envs=ev.parallel_envs,
+            run_dir=plan.run_dir,
             progress=progress,
+            console=console,
+            seed_set=ev.seeds,
+            partial=partial or EVAL_PARTIAL,
         )
 
-    return base_run(cfg, base_dir, run_missing, console)
+    def metrics(self, plan: RunPlan, cells: dict, train_info: dict[str, Any], eval_s: float) -> dict[str, Any]:
+        from .evaluate import averages
 
+        cfg = plan.cfg
+        env_steps = sum(int(c.get("env_steps", 0)) for c in cells.values())
+        return {
+            "suite": "grid",
+            "method": cfg.method,
+            "group": cfg.record["group"],
+            "protocol": cfg.record["protocol"],
+            "seed": cfg.seed,
+            "grid_hash": plan.world.hash(),
+            "split_hash": plan.extra["split"].split_hash(),
+            "profile": cfg.profile,
+            "interface": cfg.interface,
+            "eval_seeds": str(cfg.eval.seeds),
+            "train_steps": int(cfg.train.steps) if cfg.train is not None else 0,
+            **metrics_tail(cells, averages(cells), train_info, eval_s, env_steps),
+        }
 
-def _prototype_diagnostics(policy: torch.nn.Module, record: list) -> dict[str, Any]:
-    """``policy.diagnostics`` over the inputs recorded during evaluation, in batches of one cell each.
+    def print_results(self, console: Console, title: str, cells: dict) -> None:
+        from .evaluate import results_table
 
-    Cells whose evaluation was resumed from ``eval_partial.json`` were not rerun and so contribute nothing;
-    ``cells`` lists those that did."""
-    by_cell: dict[tuple[str, str], list] = {}
-    for agent, env, a, e in record:
-        by_cell.setdefault((agent, env), []).append((a, e))
-    batches = [
-        (agent, env, torch.cat([a for a, _ in parts]), torch.cat([e for _, e in parts]))
-        for (agent, env), parts in sorted(by_cell.items())
-    ]
-    with torch.inference_mode():
-        diag = policy.diagnostics(batches)
-    diag["cells"] = [cell_key(agent, env) for agent, env in sorted(by_cell)]
-    diag["source"] = "evaluation inputs of the held-out cells (first 2000 per cell)"
-    return diag
+        console.print(results_table(title, cells))
 
+    def collect(
+        self, *, cells: str, episodes: int | None, workers: int, out: Path | None, grid_path: Path | None, **_: Any
+    ) -> None:
+        """``modp-bench collect``: scripted demonstrations of the grid's cells."""
+        from .data.collect import collect_cmd
 
-def _metrics(
-    cfg: dict[str, Any],
-    split: Any,
-    grid: Grid,
-    profile: str,
-    train_steps: int,
-    cells: dict[str, dict[str, Any]],
-    train_info: dict[str, Any],
-    eval_s: float,
-) -> dict[str, Any]:
-    from .evaluate import averages
+        collect_cmd(cells=cells, episodes=episodes, workers=workers, out=out, grid_path=grid_path)
 
-    env_steps = sum(int(c.get("env_steps", 0)) for c in cells.values())
-    return {
-        "suite": "grid",
-        "method": cfg["method"],
-        "group": cfg["group"],
-        "protocol": cfg["protocol"],
-        "seed": cfg["seed"],
-        "grid_hash": grid.hash(),
-        "split_hash": split.split_hash(),
-        "profile": profile,
-        "interface": cfg.get("interface"),
-        "eval_seeds": str(cfg.get("eval", {}).get("seeds", "evaluation")),
-        "train_steps": train_steps,
-        **metrics_tail(cells, averages(cells), train_info, eval_s, env_steps),
-    }
+    def report(self, runs: Path | None, out: Path | None) -> None:
+        """``modp-bench report``: the grid leaderboard (Table 2 layout, Table 3 block)."""
+        from .report.grid import report_grid
+        from .report.runs import DEFAULT_OUT
+
+        report_grid(runs or DEFAULT_RUNS, out or DEFAULT_OUT)

@@ -34,7 +34,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -64,6 +64,8 @@ class RunSpec:
     episodes: int | None  # None: the method's eval.episodes
     out: Path
     overrides: tuple[tuple[str, str], ...] = ()
+    #: the run's inputs where they are not the defaults: ("--grid", path), ("--splits", path), ("--demos", path)
+    inputs: tuple[tuple[str, str], ...] = ()
 
     @property
     def run_dir(self) -> Path:
@@ -85,6 +87,8 @@ def run_argv(spec: RunSpec, python: str | None = None) -> list[str]:
     if spec.episodes is not None:
         argv += ["--episodes", str(spec.episodes)]
     argv += ["--out", str(spec.out)]
+    for option, value in spec.inputs:
+        argv += [option, value]
     for key, value in spec.overrides:
         argv += ["--set", f"{key}={value}"]
     return argv
@@ -107,7 +111,7 @@ def execute(
     started = time.time()
     host = socket.gethostname()
     with open(log_path, "a") as log:
-        stamp = datetime.fromtimestamp(started, timezone.utc).isoformat(timespec="seconds")
+        stamp = datetime.fromtimestamp(started, UTC).isoformat(timespec="seconds")
         log.write(f"\n=== modp-bench sweep on {host} at {stamp}: {shlex.join(argv)}\n")
         log.flush()
         proc = subprocess.Popen(
@@ -235,29 +239,34 @@ def trains_on_test(method: str) -> bool:
     return bool(cfg.get("train_on_test"))
 
 
-def _current_split(protocol: str, group: str, splits_dir: Path) -> tuple[Any, Any] | None:
-    """(packaged grid, current split file) of a group, or None if the split cannot be loaded here (e.g. another
-    suite)."""
+def _current_split(
+    protocol: str, group: str, splits_dir: Path, grid_path: Path | None = None
+) -> tuple[Any, Any] | None:
+    """(grid, current split file) of a group, or None if the split cannot be loaded here (e.g. another suite)."""
     try:
         from .grid.config import load_grid
         from .splits import load_split, split_path
 
-        grid = load_grid()
+        grid = load_grid(grid_path)
         return grid, load_split(split_path(splits_dir, protocol, group), grid)
     except (BenchError, OSError):
         return None
 
 
-def split_cells(protocol: str, group: str, splits_dir: Path = Path("splits")) -> frozenset | None:
+def split_cells(
+    protocol: str, group: str, splits_dir: Path = Path("splits"), grid_path: Path | None = None
+) -> frozenset | None:
     """Train + test cells of a split file, or None if it cannot be loaded here."""
-    loaded = _current_split(protocol, group, splits_dir)
+    loaded = _current_split(protocol, group, splits_dir, grid_path)
     return None if loaded is None else frozenset(loaded[1].train) | frozenset(loaded[1].test)
 
 
-def current_hashes(protocol: str, group: str, splits_dir: Path = Path("splits")) -> tuple[str, str] | None:
-    """(grid hash, split hash) of the packaged grid and the current split file; None if the split cannot be
-    loaded here (e.g. another suite)."""
-    loaded = _current_split(protocol, group, splits_dir)
+def current_hashes(
+    protocol: str, group: str, splits_dir: Path = Path("splits"), grid_path: Path | None = None
+) -> tuple[str, str] | None:
+    """(grid hash, split hash) of the grid and the current split file; None if the split cannot be loaded here
+    (e.g. another suite)."""
+    loaded = _current_split(protocol, group, splits_dir, grid_path)
     return None if loaded is None else (loaded[0].hash(), loaded[1].split_hash())
 
 
@@ -266,13 +275,14 @@ def stale_reason(
     metrics: Mapping[str, Any],
     splits_dir: Path = Path("splits"),
     cache: dict[tuple[str, str], tuple[str, str] | None] | None = None,
+    grid_path: Path | None = None,
 ) -> str | None:
     """Why a complete run no longer matches the packaged grid / the current split file (None: it does, or the
     split cannot be loaded here). ``cache`` keeps the hashes per (protocol, group) across the runs of a plan."""
     cache = {} if cache is None else cache
     key = (spec.protocol, spec.group)
     if key not in cache:
-        cache[key] = current_hashes(spec.protocol, spec.group, splits_dir)
+        cache[key] = current_hashes(spec.protocol, spec.group, splits_dir, grid_path)
     hashes = cache[key]
     if hashes is None:
         return None
@@ -295,8 +305,7 @@ def check_methods(
     out = {}
     for m in methods:
         cfg, path = resolve_method(m, profile, None, episodes, dict(overrides))
-        ev = check_config(cfg, path)
-        out[m] = ev.episodes
+        out[m] = check_config(cfg, path).eval.episodes
     return out
 
 
@@ -311,11 +320,19 @@ def plan(
     overrides: Mapping[str, str],
     argv_builder: Callable[[RunSpec], list[str]],
     expected_episodes: Mapping[str, int] | None = None,
+    splits_dir: Path = Path("splits"),
+    grid_path: Path | None = None,
+    demos: Path | None = None,
 ) -> list[Job]:
     """Jobs in queue order (seed-major, base methods first), completed runs marked ``skipped``, a run that builds
     on a base run (``base_method``) depending on it, and a ``train_on_test`` run on the first queued run of the
     same method and seed whose train + test cells are the same (it then reuses that training:
     :func:`modp_bench.run_folder.reuse_training`)."""
+    inputs = tuple(
+        (option, str(value))
+        for option, value in (("--grid", grid_path), ("--splits", splits_dir), ("--demos", demos))
+        if value is not None and not (option == "--splits" and Path(value) == Path("splits"))
+    )
     bases = {m: base_method(m) for m in methods}
     on_test = {m for m in methods if trains_on_test(m)}
     cells_of: dict[str, frozenset | None] = {}
@@ -323,7 +340,7 @@ def plan(
 
     def cells(group: str) -> frozenset | None:
         if group not in cells_of:
-            cells_of[group] = split_cells(protocol, group)
+            cells_of[group] = split_cells(protocol, group, splits_dir, grid_path)
         return cells_of[group]
 
     order = sorted(methods, key=lambda m: (m not in bases.values(), methods.index(m)))
@@ -333,7 +350,7 @@ def plan(
         for group in groups:
             base_jobs: dict[str, Job] = {}
             for method in order:
-                spec = RunSpec(protocol, group, method, seed, profile, episodes, out, tuple(overrides.items()))
+                spec = RunSpec(protocol, group, method, seed, profile, episodes, out, tuple(overrides.items()), inputs)
                 job = Job(spec, argv_builder(spec))
                 if complete_metrics(spec.run_dir) is not None:
                     job.status = "skipped"
@@ -346,7 +363,7 @@ def plan(
                     if eps and want is not None and eps != {want}:
                         diffs.append(f"episodes {sorted(eps)}")
                     job.message = "complete already" + (f" ({', '.join(diffs)} != requested)" if diffs else "")
-                    stale = stale_reason(spec, m, cache=hashes)
+                    stale = stale_reason(spec, m, splits_dir, hashes, grid_path)
                     if stale:  # never skip (and so later report) a run of another grid or split as if current
                         job.status = "failed"
                         job.message = f"stale run ({stale}): delete {spec.run_dir} to rerun it"
@@ -593,6 +610,9 @@ def sweep_cmd(
     out: Path,
     overrides: Mapping[str, str],
     *,
+    splits_dir: Path = Path("splits"),
+    grid_path: Path | None = None,
+    demos: Path | None = None,
     argv_builder: Callable[[RunSpec], list[str]] = run_argv,
     console: Any = None,
     refresh_s: float = 0.5,
@@ -633,6 +653,9 @@ def sweep_cmd(
         dict(overrides),
         argv_builder,
         expected,
+        splits_dir=Path(splits_dir),
+        grid_path=grid_path,
+        demos=demos,
     )
     todo = [j for j in jobs if j.status == "queued"]
     title = f"modp-bench sweep --protocol {protocol} ({backend}, {workers} worker(s))"
@@ -643,7 +666,7 @@ def sweep_cmd(
     prov = collect()
     be = LocalBackend(workers, Path.cwd()) if backend == "local" else RayBackend(address, Path.cwd())
     t0 = time.time()
-    started = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    started = datetime.now(UTC).isoformat(timespec="seconds")
     # `kill <sweep>` (SIGTERM) stops it as Ctrl-C does: the runs are terminated and the record is written.
     # Without this the sweep would die at once and leave its runs going on unsupervised.
     on_term = None

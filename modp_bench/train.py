@@ -15,19 +15,24 @@ and holds only tensors / dicts / lists / numbers / strings, so it loads with ``t
 A run killed at any point and rerun continues from the last checkpoint and, on CPU with the same seed, ends in
 exactly the state of an uninterrupted run (the rows of ``train_log.csv`` past the checkpoint are dropped and
 recomputed).
+
+Non-finite values: the loop stops at the first step whose training loss or gradient norm is NaN or infinite
+(before that step's optimiser update, so no checkpoint ever holds NaN weights), or whose validation loss is,
+with one BenchError line naming the step and the likely causes; ``failed.json`` in the run folder records it
+(the last checkpoint stays, no metrics.json is written, nothing is evaluated).
 """
 
 from __future__ import annotations
 
 import csv
+import json
 import math
 import os
-import pickle
 import random
 import signal
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -36,54 +41,21 @@ import torch
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+from .checkpoint import CHECKPOINT, CHECKPOINT_FORMAT, load_checkpoint, save_checkpoint
+from .config import TrainConfig
 from .data.dataset import ChunkDataset, to_device
 from .errors import BenchError
+from .run_folder import FAILED  # written when training stops on a non-finite loss (removed when a rerun trains)
 
-CHECKPOINT = "checkpoint.pt"
 TRAIN_LOG = "train_log.csv"
-CHECKPOINT_FORMAT = "modp-bench-checkpoint-v1"
+#: What usually makes a loss or a gradient NaN / inf, as the error line and failed.json say.
+NON_FINITE_CAUSES = (
+    "train.lr too high",
+    "a policy whose output is NaN or inf",
+    "bad normalisation (a NaN, inf or constant feature in the demonstrations)",
+)
 #: Test hook: SIGKILL the process right after this optimiser step (simulates a crash).
 DIE_ENV = "MODP_BENCH_DIE_AT_STEP"
-
-
-@dataclass
-class TrainConfig:
-    """The ``train:`` section of a method YAML (``baselines/*.yaml``)."""
-
-    steps: int = 1000
-    batch_size: int = 80
-    #: Samples per training cell per step; 0 = ``batch_size`` split evenly over the cells.
-    batch_per_cell: int = 0
-    lr: float = 1e-3
-    lr_floor: float = 1e-5
-    warmup_steps: int = 100
-    weight_decay: float = 1e-4
-    grad_clip: float = 1.0
-    log_every: int = 10
-    val_every: int = 100
-    ckpt_every: int = 250
-    seed: int = 0
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any], file: str | None = None) -> TrainConfig:
-        known = {f.name: f.type for f in fields(cls)}
-        unknown = sorted(set(d) - set(known))
-        if unknown:
-            raise BenchError(f"unknown training option(s) {unknown} (known: {', '.join(known)})", file, "train")
-        cfg = cls(**{k: (float(v) if isinstance(getattr(cls, k), float) else v) for k, v in d.items()})
-        for name in ("steps", "batch_size", "log_every", "val_every", "ckpt_every"):
-            if not isinstance(getattr(cfg, name), int) or getattr(cfg, name) <= 0:
-                raise BenchError("must be a positive integer", file, f"train.{name}")
-        if not isinstance(cfg.batch_per_cell, int) or cfg.batch_per_cell < 0:
-            raise BenchError(
-                "must be a non-negative integer (0: batch_size split over the cells)", file, "train.batch_per_cell"
-            )
-        if cfg.lr <= 0 or cfg.lr_floor < 0 or cfg.lr_floor > cfg.lr:
-            raise BenchError("need 0 <= lr_floor <= lr and lr > 0", file, "train.lr")
-        return cfg
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
 
 
 @dataclass
@@ -157,36 +129,6 @@ def set_rng_state(state: dict[str, Any], generator: torch.Generator) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
-# -- checkpoint I/O -----------------------------------------------------------------------------------------
-def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
-    """``torch.load(weights_only=True)``: a checkpoint from someone else is data, never code."""
-    path = Path(path)
-    try:
-        ckpt = torch.load(path, map_location=map_location, weights_only=True)
-    except FileNotFoundError:
-        raise BenchError("checkpoint not found", path) from None
-    except pickle.UnpicklingError as exc:
-        # torch's text suggests weights_only=False, i.e. running the file's code: keep only its diagnosis
-        text = str(exc)
-        tail = text.split("WeightsUnpickler error:", 1)[1] if "WeightsUnpickler error:" in text else ""
-        why = next((ln.strip() for ln in tail.splitlines() if ln.strip()), "")
-        detail = f" ({why})" if why else ""
-        raise BenchError(f"not a plain-tensor checkpoint{detail}; refused", path) from None
-    except Exception as exc:  # noqa: BLE001 - any other failure is a bad file, reported in one line
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-        raise BenchError(f"not a loadable checkpoint ({type(exc).__name__}: {first})", path) from None
-    if not isinstance(ckpt, dict):
-        raise BenchError("checkpoint is not a mapping", path)
-    return ckpt
-
-
-def save_checkpoint(obj: dict[str, Any], path: Path) -> None:
-    """Write atomically: a kill during the write leaves the previous checkpoint intact."""
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
-
-
 # -- the log --------------------------------------------------------------------------------------------------
 class TrainLog:
     """``train_log.csv``: one row every ``log_every`` steps (and at the end); ``val_loss`` every ``val_every``."""
@@ -227,6 +169,30 @@ class TrainLog:
 
 
 # -- the loop -------------------------------------------------------------------------------------------------
+def stop_non_finite(run_dir: Path, step: int, what: str, value: float, lr: float) -> BenchError:
+    """Record in ``run_dir/failed.json`` that training stopped at ``step`` on a non-finite ``what`` and return
+    the BenchError to raise (one line: the step, the value, the likely causes)."""
+    record = {
+        "failed": True,
+        "step": step,
+        "reason": f"non-finite {what}",
+        "value": str(value),
+        "lr": lr,
+        "likely_causes": list(NON_FINITE_CAUSES),
+        "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
+    tmp = run_dir / (FAILED + ".tmp")
+    tmp.write_text(json.dumps(record, indent=1) + "\n")
+    os.replace(tmp, run_dir / FAILED)
+    (run_dir / (CHECKPOINT + ".tmp")).unlink(missing_ok=True)
+    return BenchError(
+        f"the {what} is {value} at step {step} (lr {lr:.3g}): training stopped, nothing evaluated; likely causes: "
+        f"{'; '.join(NON_FINITE_CAUSES)} (recorded in {FAILED}; the last checkpoint is kept)",
+        run_dir,
+        f"step {step}",
+    )
+
+
 @torch.no_grad()
 def validation_loss(policy: torch.nn.Module, batches: list[dict]) -> float | None:
     if not batches:
@@ -298,6 +264,7 @@ def train(
         train_s = prev_train_s
         return TrainResult(step, train_s, prev_samples / max(train_s, 1e-9), final, resumed_from)
 
+    (run_dir / FAILED).unlink(missing_ok=True)  # this attempt trains again: a failure of an earlier one is old
     val = to_device(dataset.val_batches(), device)
     per_cell = dataset.per_cell(cfg.batch_size, cfg.batch_per_cell)
     samples_per_step = per_cell * len(dataset.cells)
@@ -345,6 +312,11 @@ def train(
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             grad_norm = float(torch.nn.utils.clip_grad_norm_(trainable, cfg.grad_clip))
+            loss_value = float(loss.detach())
+            if not math.isfinite(loss_value):  # before the update: the weights and checkpoints stay finite
+                raise stop_non_finite(run_dir, step + 1, "training loss", loss_value, lr)
+            if not math.isfinite(grad_norm):
+                raise stop_non_finite(run_dir, step + 1, "gradient norm", grad_norm, lr)
             optimizer.step()
             scheduler.step()
             step += 1
@@ -357,6 +329,8 @@ def train(
                 row: dict[str, Any] = {"step": step, "lr": lr, **logs, "grad_norm": grad_norm, "val_loss": ""}
                 if step % cfg.val_every == 0 or last:
                     vl = validation_loss(policy, val)
+                    if vl is not None and not math.isfinite(vl):
+                        raise stop_non_finite(run_dir, step, "validation loss", vl, lr)
                     row["val_loss"] = "" if vl is None else vl
                 row["samples_per_s"] = round(window_samples / max(now - window_t, 1e-9), 1)
                 window_t, window_samples = now, 0

@@ -29,8 +29,9 @@ MODP_TINY = [
 TINY_EVAL = ["--set", "eval.parallel_envs=2"]
 
 
-def method_args(method: str) -> list[str]:
-    return [*TINY_TRAIN, *TINY_EVAL, *(MODP_TINY if method == "modp" else [])]
+def method_args(methods: str) -> list[str]:
+    """``run`` options of the tiny runs of ``methods`` (a comma list)."""
+    return [*TINY_TRAIN, *TINY_EVAL, *(MODP_TINY if "modp" in methods.split(",") else [])]
 
 
 def metrics_of(out: Path, method: str) -> dict:

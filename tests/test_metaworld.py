@@ -14,7 +14,8 @@ from helpers import run_cli, stable
 from modp_bench.errors import BenchError
 from modp_bench.metaworld_suite import tasks as mt
 
-pytestmark = pytest.mark.metaworld
+# Only the tests that import MetaWorld / MuJoCo carry the `metaworld` marker: the task tables, the recipe, the obs
+# split and the CLI's argument errors are pure Python and belong to the quick subset.
 
 REPO = Path(__file__).resolve().parents[1]
 TWO = "door-open-v3,hand-insert-v3"
@@ -30,6 +31,7 @@ def test_table1_has_21_tasks_mapped_one_to_one_to_v3():
     assert set(mt.PAPER_TABLE1) == set(mt.PAPER_TASKS)
 
 
+@pytest.mark.metaworld
 def test_every_task_exists_in_metaworld_with_a_scripted_policy():
     from metaworld.env_dict import ALL_V3_ENVIRONMENTS
     from metaworld.policies import ENV_POLICY_MAP
@@ -48,14 +50,19 @@ def test_paper_averages_match_the_transcribed_rows():
 def test_the_metaworld_recipe_does_not_follow_the_grid_s():
     """Table 1's recipe (docs/metaworld.md, "Recipe") whatever the grid's method files say: 8 samples per task
     per step, lr 1e-3, HPT width 128 with 8 heads, 2000 steps; MoDP the same plus its own section."""
-    from modp_bench.metaworld_suite.run import _resolve
+    from modp_bench.metaworld_suite.run import MetaWorldSuite
+    from modp_bench.pipeline import RunRequest
+
+    def resolve(method: str):
+        return MetaWorldSuite().resolve(RunRequest(method=method))[0]
 
     for method in ("hpt", "modp"):
-        cfg = _resolve(method, "quick", None, None, None)[0]
-        train, model = cfg["train"], cfg["model"]
-        assert (train["batch_size"], train["batch_per_cell"], train["lr"], train["steps"]) == (168, 0, 1e-3, 2000)
-        assert (model["d_model"], model["n_heads"], model["n_blocks"]) == (128, 8, 4) and "interface" not in cfg
-    assert _resolve("hpt-equal-steps", "quick", None, None, None)[0]["train"]["steps"] == 2000  # on pi_base's 2000
+        cfg = resolve(method)
+        train, model = cfg.train, cfg.model
+        assert (train.batch_size, train.batch_per_cell, train.lr, train.steps) == (168, 0, 1e-3, 2000)
+        assert (model.d_model, model.n_heads, model.n_blocks) == (128, 8, 4) and cfg.interface is None
+        assert cfg.eval.stop_at_success and "interface" not in cfg.to_dict()
+    assert resolve("hpt-equal-steps").train.steps == 2000  # on pi_base's 2000
 
 
 def test_parse_tasks():
@@ -77,6 +84,7 @@ def test_obs_split_partitions_the_39_dims():
     assert a[0].tolist() == [0, 1, 2, 3, 18, 19, 20, 21]
 
 
+@pytest.mark.metaworld
 def test_episode_is_a_function_of_its_seed():
     from modp_bench.metaworld_suite.env import make_task_env
 
@@ -101,6 +109,7 @@ def test_bad_task_name_exits_2_and_writes_nothing(tmp_path):
 # ---- store ----------------------------------------------------------------------------------------------------
 
 
+@pytest.mark.metaworld
 def test_collect_store_errors(tmp_path):
     from modp_bench.metaworld_suite.collect import collect_task, load_task_rollouts
 
@@ -132,6 +141,7 @@ def _runs_ok(r: subprocess.CompletedProcess) -> None:
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
 
 
+@pytest.mark.metaworld
 @pytest.mark.slow
 def test_tiny_collect_run_report_on_two_tasks(tmp_path):
     demos, runs, out = tmp_path / "demos", tmp_path / "runs", tmp_path / "report"
@@ -202,6 +212,7 @@ def test_tiny_collect_run_report_on_two_tasks(tmp_path):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.metaworld
 def test_run_without_demos_names_the_collect_command(tmp_path):
     r = run_cli(
         "run", "--suite", "metaworld", "--method", "hpt", "--tasks", "door-open-v3",
@@ -219,6 +230,7 @@ def test_report_without_runs_is_an_error(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.metaworld
 def test_collect_resumes_after_a_kill(tmp_path):
     from modp_bench.metaworld_suite.collect import collect_cmd, task_paths
 
@@ -235,6 +247,7 @@ def test_collect_resumes_after_a_kill(tmp_path):
     assert json.loads(js.read_text())["complete"] and not h5.with_suffix(".h5.tmp").exists()
 
 
+@pytest.mark.metaworld
 @pytest.mark.slow
 def test_run_killed_mid_training_resumes_to_the_same_metrics(tmp_path):
     from modp_bench.metaworld_suite.collect import collect_cmd

@@ -86,9 +86,9 @@ def test_a_user_method_resolves_through_the_search_path(user_methods: Path) -> N
     assert "throwaway-linear" in registered_policies()
     assert cfg["interface"] == "shared" and cfg["train"]["batch_per_cell"] == 64  # from mlp.yaml
     check_model(cfg["policy"], cfg["model"], path)
-    with pytest.raises(BenchError, match="unknown model option") as err:
+    with pytest.raises(BenchError, match="unknown key") as err:
         check_model(cfg["policy"], {**cfg["model"], "depth": 3}, path)
-    assert err.value.field == "model"
+    assert err.value.field == "model.depth"
     with pytest.raises(BenchError, match="width must be positive"):
         check_model(cfg["policy"], {**cfg["model"], "width": 0}, path)
 

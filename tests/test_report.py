@@ -20,6 +20,7 @@ from modp_bench import stats
 from modp_bench.cli import app
 from modp_bench.errors import BenchError
 from modp_bench.runtime import REPO_ROOT
+from modp_bench.suites import get_suite
 
 Z = 1.959963984540054  # Phi^-1(0.975)
 
@@ -195,9 +196,9 @@ def test_report_numbers_intervals_and_layout(runs: Path, tmp_path: Path):
     cells = [f"{a}:{e}" for a, e in split["test"]]
     assert "| Method | " + " | ".join(cells) + " | Avg | n/cell | seeds |" in md
     assert "| hpt | " + " | ".join(["—"] * len(cells)) + " | — | — | 0 |" in md
-    for m in ("hpt", "modp"):
-        for s in (0, 1, 2):
-            assert f"`modp-bench run --method {m} --group in-domain --protocol canonical --seed {s} --out {runs}`" in md
+    # a group with no run at all: one line naming the sweep, not a command per missing run
+    assert "No runs in this group (7 missing); `modp-bench sweep --protocol canonical --groups in-domain`" in md
+    assert "--group in-domain --protocol canonical --seed" not in md
 
     # --- the paper's Table 2 as its own block, its cell order, labelled not comparable
     paper = md[md.index("## The paper's Table 2") :]
@@ -346,10 +347,10 @@ def test_bad_metrics_refused_and_nothing_written(runs: Path, tmp_path: Path):
         run_report(runs, out)
     assert err.value.field == "seed"
     with pytest.raises(BenchError) as err:
-        rp.report_cmd("grid", tmp_path / "nope", out)
+        get_suite("grid").report(tmp_path / "nope", out)
     assert err.value.field == "--runs"
     with pytest.raises(BenchError) as err:
-        rp.report_cmd("atari", runs, out)
+        get_suite("atari").report(runs, out)
     assert err.value.field == "--suite"
 
 
@@ -361,8 +362,8 @@ def test_metaworld_suite_is_dispatched(monkeypatch, tmp_path: Path):
     mod = types.ModuleType("modp_bench.metaworld_suite.report")
     mod.report_metaworld = lambda runs, out: calls.append((runs, out))
     monkeypatch.setitem(sys.modules, "modp_bench.metaworld_suite.report", mod)
-    rp.report_cmd("metaworld", None, None)
-    rp.report_cmd("metaworld", tmp_path / "r", tmp_path / "o")
+    get_suite("metaworld").report(None, None)
+    get_suite("metaworld").report(tmp_path / "r", tmp_path / "o")
     assert calls == [(Path("results/metaworld/runs"), Path("results/metaworld")), (tmp_path / "r", tmp_path / "o")]
 
 

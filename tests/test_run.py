@@ -156,14 +156,19 @@ def test_a_policy_other_than_modp_continues_its_base_run_s_weights() -> None:
         "horizon": 2,
     }
     base = build_policy_model("hpt", model, dims, None)
-    cfg = {"seed": 3, "policy": "hpt", "model": model, "init": None, "freeze_trunk": False}
+
+    def config(model: dict):
+        raw, path = resolve_method("hpt-equal-steps", "quick")
+        return check_config({**raw, "model": model}, path).with_run(seed=3)
+
+    cfg = config(model)
     policy = build_policy(cfg, dims, base, Path("baselines/hpt-equal-steps.yaml"), Console())
     assert all(torch.equal(v, base.state_dict()[k]) for k, v in policy.state_dict().items())
     fresh = build_policy(cfg, dims, None, Path("baselines/hpt.yaml"), Console()).state_dict()
     assert not all(torch.equal(v, base.state_dict()[k]) for k, v in fresh.items())
-    wider = {**model, "d_model": 32}
+    wider = config({**model, "d_model": 32})
     with pytest.raises(BenchError, match="do not fit") as exc:
-        build_policy({**cfg, "model": wider}, dims, base, Path("baselines/hpt-equal-steps.yaml"), Console())
+        build_policy(wider, dims, base, Path("baselines/hpt-equal-steps.yaml"), Console())
     assert exc.value.field == "base_method" and "\n" not in str(exc.value)
 
 
@@ -307,7 +312,7 @@ def test_bad_interface_and_seed_set_exit_2_and_write_nothing(tiny, tmp_path: Pat
         (["--set", "eval.seeds=test"], "eval.seeds: expected one of evaluation, selection"),
         (["--set", "train.batch_per_cell=-1"], "train.batch_per_cell"),
         (["--set", "train.batch_size=0"], "train.batch_size"),
-        (["--set", "model.width=0"], "model: cannot build mlp"),
+        (["--set", "model.width=0"], "model.width: must be >= 1"),
         (["--init", str(garbage)], "not a plain-tensor checkpoint"),
     ]:
         r = _invoke([*run_args(tiny, "mlp"), *bad])

@@ -230,7 +230,7 @@ def test_bad_input(tmp_path: Path, monkeypatch):
         ({"overrides": {"train.nosuchkey": "1"}}, "--set train.nosuchkey"),
         ({"overrides": {"train.steps": "many"}}, "--set train.steps"),
         ({"overrides": {"train.steps": "0"}}, "train.steps"),
-        ({"overrides": {"model.n_heads": "3"}}, "model"),
+        ({"overrides": {"model.n_heads": "3"}}, "model.d_model"),
     ]
     for kw, field in cases:
         with pytest.raises(BenchError) as err:

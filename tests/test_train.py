@@ -94,10 +94,15 @@ def test_lr_schedule_warmup_cosine_floor() -> None:
 def test_train_config_rejects_unknown_and_bad_values() -> None:
     from modp_bench.errors import BenchError
 
-    with pytest.raises(BenchError, match="unknown training option"):
+    with pytest.raises(BenchError, match="train.stepz: unknown key"):
         TrainConfig.from_dict({"stepz": 3})
     with pytest.raises(BenchError, match="train.steps"):
         TrainConfig.from_dict({"steps": 0})
+    for key, value in (("lr", float("nan")), ("lr", float("inf")), ("weight_decay", float("nan")), ("grad_clip", -1)):
+        with pytest.raises(BenchError, match=f"train.{key}: must be"):
+            TrainConfig.from_dict({key: value})
+    with pytest.raises(BenchError, match="train.lr_floor"):
+        TrainConfig.from_dict({"lr": 1e-4, "lr_floor": 1e-3})
 
 
 def _policy(ds: ChunkDataset) -> HPTPolicy:

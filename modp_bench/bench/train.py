@@ -13,7 +13,9 @@ from rich.console import Console
 from rich.table import Table
 
 from .. import provenance
+from ..config import RunConfig
 from ..errors import BenchError
+from ..policies import hook
 
 
 def _sync(device: torch.device) -> None:
@@ -90,7 +92,7 @@ def _time_steps(policy: torch.nn.Module, batches: list[dict], steps: int, device
 DEFAULT_METHODS = "hpt,modp,mlp,hpt@per-agent,mlp@per-agent"
 
 
-def parse_methods(text: str) -> list[tuple[str, dict, Path]]:
+def parse_methods(text: str) -> list[tuple[str, RunConfig, Path]]:
     """``NAME[@INTERFACE],...`` -> (name, resolved config, method file) each, every name and interface checked
     before anything is timed."""
     from ..methods import check_config, resolve_method
@@ -98,11 +100,11 @@ def parse_methods(text: str) -> list[tuple[str, dict, Path]]:
     out = []
     for item in [t.strip() for t in str(text).split(",") if t.strip()]:
         method, _, interface = item.partition("@")
-        cfg, path = resolve_method(method, "quick", overrides={"interface": interface} if interface else {})
-        if cfg["policy"] == "expert":
-            raise BenchError("the scripted experts do not train", path, "--methods")
-        check_config(cfg, path)
-        out.append((method, cfg, path))
+        raw, path = resolve_method(method, "quick", overrides={"interface": interface} if interface else {})
+        cfg = check_config(raw, path)
+        if not cfg.spec.trains:
+            raise BenchError(f"policy {cfg.policy!r} does not train", path, "--methods")
+        out.append((method, cfg.with_run(seed=0), path))
     if not out:
         raise BenchError("no methods given", None, "--methods")
     return out
@@ -123,7 +125,7 @@ def bench_train(steps: int, out: Path, console: Console | None = None, methods: 
     grid = load_grid()
     todo = parse_methods(methods)
     for _, cfg, path in todo:
-        get_interface(str(cfg["interface"]), grid, str(path))
+        get_interface(str(cfg.interface), grid, str(path))
     try:
         cells = list(load_split(split_path("splits", "canonical", "cross-domain"), grid).train)
     except BenchError:
@@ -134,32 +136,29 @@ def bench_train(steps: int, out: Path, console: Console | None = None, methods: 
     rows = []
     dims_cache: dict[str, tuple] = {}
     for method, cfg, path in todo:
-        iface = get_interface(cfg["interface"], grid)
-        if cfg["interface"] not in dims_cache:
-            dims_cache[cfg["interface"]] = _interface_dims(grid, cells, iface)
-        dims = dims_cache[cfg["interface"]]
+        iface = get_interface(str(cfg.interface), grid)
+        if cfg.interface not in dims_cache:
+            dims_cache[str(cfg.interface)] = _interface_dims(grid, cells, iface)
+        dims = dims_cache[str(cfg.interface)]
         sharing = iface.sharing(sorted(dims[0]), sorted(dims[1]), dims[2])
-        per_cell = int(cfg["train"]["batch_per_cell"]) or max(1, int(cfg["train"]["batch_size"]) // len(cells))
-        horizon = int(cfg["model"]["horizon"])
+        per_cell = cfg.train.batch_per_cell or max(1, cfg.train.batch_size // len(cells))
+        horizon = int(cfg.model.horizon)
         gen = torch.Generator().manual_seed(0)
         batches = to_device(_synthetic_batches(cells, dims, per_cell, horizon, gen), device)
         base = None
-        if cfg.get("base_method"):  # an untrained policy of the base method's shape
-            base_cfg, base_file = resolve_method(
-                str(cfg["base_method"]), "quick", overrides={"interface": cfg["interface"]}
-            )
+        if cfg.base_method:  # an untrained policy of the base method's shape
+            base_cfg, base_file = resolve_method(cfg.base_method, "quick", overrides={"interface": str(cfg.interface)})
             torch.manual_seed(0)
             base = build_policy_model(base_cfg["policy"], base_cfg["model"], dims, sharing, base_file)
-        policy = build_policy(
-            {**cfg, "seed": 0, "init": None, "freeze_trunk": False}, dims, base, path, console, sharing
-        )
+        policy = build_policy(cfg, dims, base, path, console, sharing)
         policy = policy.to(device)
-        if hasattr(policy, "prepare"):
-            policy.prepare(_Batches(batches))
+        prepare = hook(policy, "prepare")
+        if prepare is not None:
+            prepare(_Batches(batches))
         wall, cpu = _time_steps(policy, batches, steps, device)
         n = per_cell * len(cells)
-        rows.append((method, cfg["interface"], per_cell, n, wall, cpu))
-        console.print(f"{method} ({cfg['interface']}): {1 / wall:.2f} steps/s, {n / wall:.0f} samples/s")
+        rows.append((method, cfg.interface, per_cell, n, wall, cpu))
+        console.print(f"{method} ({cfg.interface}): {1 / wall:.2f} steps/s, {n / wall:.0f} samples/s")
 
     table = Table(title=f"Training speed ({len(cells)} cells, {threads} torch threads)")
     header = ("method", "interface", "samples/cell", "s/step", "samples/s", "CPU ms/sample")

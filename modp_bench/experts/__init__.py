@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from ..errors import BenchError
 from ..grid.config import Grid, cell_key
+from ..policies import PolicySpec, register_spec
 from .core import EpisodeResult, Expert, run_episode
 from .drawer import DrawerExpert
 from .tabletop import PlaceSphereExpert, PushCubeExpert
@@ -54,11 +55,24 @@ def expert_for(grid: Grid, agent: str, env: str) -> Expert:
     return make_expert(spec.env_id)
 
 
+def expert_actor_factory(grid: Grid):
+    """Actors of the ``expert`` policy for the grid's evaluation: the scripted expert of each cell."""
+
+    def make(agent: str, env: str) -> Expert:
+        return expert_for(grid, agent, env)
+
+    return make
+
+
+#: The scripted experts as a policy a method file names (``policy: expert``): nothing is trained.
+register_spec(PolicySpec("expert", None, trains=False, make_actor=expert_actor_factory, suites=("grid",)), __name__)
+
 __all__ = [
     "ENV_FAMILIES",
     "EXPERTS",
     "EpisodeResult",
     "Expert",
+    "expert_actor_factory",
     "expert_family",
     "expert_for",
     "make_expert",

@@ -20,19 +20,22 @@ task). A complete run is skipped; a partial one resumes; a folder holding anothe
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
-import yaml
 from rich.console import Console
 
+from ..config import RunConfig, bounded, load_section
 from ..errors import BenchError
+from ..grid.config import load_yaml
 from ..methods import check_config, resolve_method
-from ..pipeline import base_run, check_init, done_line, metrics_tail, resolve_device, train_policy
-from ..run_folder import CONFIG, METRICS, check_run_dir, write_config, write_metrics
+from ..pipeline import RunPlan, RunRequest, check_init, metrics_tail, resolve_device
+from ..run_folder import CONFIG
 from .collect import DEFAULT_OUT as DEFAULT_DEMOS
 from .collect import load_task_episodes
 from .env import AGENT_ID, MAX_STEPS, evaluate_task
@@ -64,47 +67,13 @@ def run_dir_of(out: Path, mode: str, method: str, seed: int) -> Path:
     return Path(out) / mode / method / f"seed{seed}"
 
 
-def _resolve(
-    method: str,
-    profile: str,
-    steps: int | None,
-    episodes: int | None,
-    overrides: dict[str, str] | None,
-) -> tuple[dict[str, Any], Path]:
-    user = dict(overrides or {})
-    max_steps_text = user.pop("eval.max_steps", None)
-    recipe = dict(MW_OVERRIDES.get(profile, {}))
-    own_model = resolve_method(method, profile)[0].get("model") or {}
-    recipe = {k: v for k, v in recipe.items() if not k.startswith("model.") or k[len("model.") :] in own_model}
-    merged = {**recipe, **user}  # the model keys are HPT's: another policy (the MLP, a plugin) keeps its own
-    if steps is not None:
-        merged.pop("train.steps", None)
-    cfg, path = resolve_method(method, profile, steps, episodes, merged)
-    check_config(cfg, path)  # every section, before anything is written or trained
-    cfg.pop("interface", None)  # the grid's observation interface; MetaWorld's one robot splits its own state
-    max_steps = MAX_STEPS
-    if max_steps_text is not None:
-        try:
-            max_steps = int(max_steps_text)
-        except ValueError:
-            max_steps = 0
-        if not 1 <= max_steps <= MAX_STEPS:
-            raise BenchError(
-                f"must be an integer in [1, {MAX_STEPS}], got {max_steps_text!r}", None, "--set eval.max_steps"
-            )
-    cfg["eval"] = {
-        "episodes": int(cfg.get("eval", {}).get("episodes", episodes)),
-        "stop_at_success": True,
-        "max_steps": max_steps,
-    }
-    if cfg.get("policy") == "expert":
-        raise BenchError(
-            "the scripted experts are the grid's; MetaWorld's scripted policies give its demonstrations "
-            "(modp-bench collect --suite metaworld)",
-            path,
-            "--method",
-        )
-    return cfg, path
+@dataclass
+class MetaWorldEvalConfig:
+    """MetaWorld's ``eval:`` (Table 1's protocol): episodes per task, success at any step, MetaWorld's limit."""
+
+    episodes: int = bounded(30, ge=1)
+    stop_at_success: bool = True
+    max_steps: int = bounded(MAX_STEPS, ge=1, le=MAX_STEPS)
 
 
 def _load_episodes(demos: Path, tasks: list[str]) -> dict[tuple[str, str], list]:
@@ -123,126 +92,131 @@ def _load_episodes(demos: Path, tasks: list[str]) -> dict[tuple[str, str], list]
     return {(AGENT_ID, t): load_task_episodes(demos, t) for t in tasks}
 
 
-def run_metaworld(
-    method: str,
-    seed: int = 0,
-    profile: str = "quick",
-    steps: int | None = None,
-    episodes: int | None = None,
-    out: Path | None = None,
-    demos: Path | None = None,
-    init: Path | None = None,
-    freeze_trunk: bool = False,
-    overrides: dict[str, str] | None = None,
-    device: str = "auto",
-    tasks: str = "mt21",
-    console: Console | None = None,
-    progress: bool = True,
-    **_grid_only: Any,
-) -> dict[str, Any]:
-    """Train ``method`` on the MetaWorld tasks and evaluate it on the same tasks; returns metrics.json's dict.
+class MetaWorldSuite:
+    """MetaWorld's tasks as a :class:`~modp_bench.pipeline.Suite`: one multi-task policy trained and evaluated
+    on the same tasks (``--tasks``); ``--init`` selects the finetune mode."""
 
-    Grid-only options of ``modp-bench run`` (``--group``, ``--protocol``, ``--splits``, ``--grid``) are ignored.
-    """
-    console = console or Console()
-    names = parse_tasks(tasks)
-    if seed < 0:
-        raise BenchError("must be non-negative", None, "--seed")
-    if freeze_trunk and init is None:
-        raise BenchError("--freeze-trunk needs a pretrained trunk: give --init PATH", None, "--freeze-trunk")
-    check_init(init)
-    cfg, method_file = _resolve(method, profile, steps, episodes, overrides)
-    dev = resolve_device(device)
-    check_installed(names)
-    demos = Path(demos) if demos is not None else DEFAULT_DEMOS
-    out = Path(out) if out is not None else DEFAULT_RUNS
-    mode = "finetune" if init is not None else "scratch"
-    episodes_by_cell = _load_episodes(demos, names)
-    n_demos = {t: len(episodes_by_cell[(AGENT_ID, t)]) for t in names}
-    if "data.val_episodes" not in (overrides or {}):
-        cfg.setdefault("data", {})["val_episodes"] = max(1, math.ceil(VAL_FRACTION * min(n_demos.values())))
-    cfg.update(
-        suite="metaworld",
-        mode=mode,
-        seed=int(seed),
-        tasks=names,
-        agent=AGENT_ID,
-        init=str(init) if init is not None else None,
-        freeze_trunk=bool(freeze_trunk),
-        demos_per_task=n_demos,
-        demos=str(demos),
-        device=str(dev),
-    )
-    cfg["train"]["seed"] = int(seed)
-    run_dir = run_dir_of(out, mode, method, seed)
-    done = check_run_dir(run_dir, cfg, console)
-    if done is not None:
-        return done
+    name = "metaworld"
+    unit = "tasks"
+    default_runs = DEFAULT_RUNS
 
-    base = None
-    if cfg.get("base_method"):
-        base = _base_run(cfg, out, demos, steps, episodes, init, freeze_trunk, overrides, device, console, progress)
+    def resolve(self, request: RunRequest) -> tuple[RunConfig, Path]:
+        """The method under MetaWorld's recipe (:data:`MW_OVERRIDES`, then the user's ``--set``, which win); the
+        grid's observation interface dropped (MetaWorld's one robot splits its own state) and the evaluation
+        section MetaWorld's own (``--set eval.max_steps=N`` is its limit)."""
+        user = dict(request.overrides)
+        max_steps_text = user.pop("eval.max_steps", None)
+        recipe = dict(MW_OVERRIDES.get(request.profile, {}))
+        own_model = resolve_method(request.method, request.profile)[0].get("model") or {}
+        recipe = {k: v for k, v in recipe.items() if not k.startswith("model.") or k[len("model.") :] in own_model}
+        merged = {**recipe, **user}  # the model keys are HPT's: another policy (the MLP, a plugin) keeps its own
+        if request.steps is not None:
+            merged.pop("train.steps", None)
+        raw, path = resolve_method(request.method, request.profile, request.steps, request.episodes, merged)
+        cfg = check_config(raw, path)
+        max_steps: Any = MAX_STEPS
+        if max_steps_text is not None:
+            try:
+                max_steps = int(max_steps_text)
+            except ValueError:
+                max_steps = max_steps_text
+        ev = load_section(
+            MetaWorldEvalConfig,
+            {"episodes": cfg.eval.episodes, "stop_at_success": True, "max_steps": max_steps},
+            None,
+            "--set eval",
+        )
+        return cfg.replace(interface=None, eval=ev), path
 
-    write_config(run_dir, cfg, method_file)
-    console.print(f"[bold]{method}[/] MetaWorld {mode}, {len(names)} task(s), seed {seed}: {run_dir}")
-    policy, normalizers, train_info = _train(cfg, method_file, episodes_by_cell, base, run_dir, dev, console, progress)
-    cells, eval_s = _evaluate(policy, normalizers, names, cfg["eval"], run_dir, dev, console, progress)
-    metrics = _metrics(cfg, cells, train_info, eval_s)
-    write_metrics(run_dir, metrics)
-    _print_table(console, f"{method} - MetaWorld {mode} - seed {seed}", cells)
-    console.print(done_line(train_info, eval_s, run_dir / METRICS))
-    return metrics
+    def run_dir(self, request: RunRequest) -> Path:
+        out = Path(request.out) if request.out is not None else DEFAULT_RUNS
+        return run_dir_of(out, "finetune" if request.init is not None else "scratch", request.method, request.seed)
 
-
-def _base_run(cfg, out, demos, steps, episodes, init, freeze_trunk, overrides, device, console, progress):
-    """π_base and its normalisers: the ``base_method`` run of the same mode and seed (run first when missing),
-    as on the grid."""
-    base_dir = run_dir_of(out, cfg["mode"], str(cfg["base_method"]), int(cfg["seed"]))
-
-    def run_missing() -> None:
-        run_metaworld(
-            method=str(cfg["base_method"]),
-            seed=int(cfg["seed"]),
-            profile=cfg["profile"],
-            steps=steps,
-            episodes=episodes,
-            out=out,
-            demos=demos,
-            init=init,
-            freeze_trunk=freeze_trunk,
-            overrides={k: v for k, v in (overrides or {}).items() if not k.startswith("modp.")},
-            device=device,
-            tasks=",".join(cfg["tasks"]),
-            console=console,
-            progress=progress,
+    def plan(self, request: RunRequest, cfg: RunConfig, method_file: Path) -> RunPlan:
+        names = parse_tasks(request.tasks)
+        if request.freeze_trunk and request.init is None:
+            raise BenchError("--freeze-trunk needs a pretrained trunk: give --init PATH", None, "--freeze-trunk")
+        check_init(request.init)
+        dev = resolve_device(request.device)
+        check_installed(names)
+        demos = Path(request.demos) if request.demos is not None else DEFAULT_DEMOS
+        mode = "finetune" if request.init is not None else "scratch"
+        episodes = _load_episodes(demos, names)
+        n_demos = {t: len(episodes[(AGENT_ID, t)]) for t in names}
+        if "data.val_episodes" not in request.overrides:
+            val = max(1, math.ceil(VAL_FRACTION * min(n_demos.values())))
+            cfg = cfg.replace(data=dataclasses.replace(cfg.data, val_episodes=val))
+        cfg = cfg.with_run(
+            suite="metaworld",
+            mode=mode,
+            seed=int(request.seed),
+            tasks=names,
+            agent=AGENT_ID,
+            init=str(request.init) if request.init is not None else None,
+            freeze_trunk=bool(request.freeze_trunk),
+            demos_per_task=n_demos,
+            demos=str(demos),
+            device=str(dev),
+        )
+        cells = [(AGENT_ID, t) for t in names]
+        return RunPlan(
+            cfg=cfg,
+            method_file=method_file,
+            run_dir=self.run_dir(request),
+            train_cells=cells,
+            eval_cells=cells,
+            device=dev,
+            title=f"MetaWorld {mode} - seed {request.seed}",
+            extra={"episodes": episodes},
         )
 
-    base = base_run(cfg, base_dir, run_missing, console)
-    base_cfg = yaml.safe_load((base_dir / CONFIG).read_text()) or {}
-    if base_cfg.get("tasks") != cfg["tasks"]:
-        raise BenchError(
-            f"the base run was trained on other tasks ({len(base_cfg.get('tasks') or [])}); use the same --tasks",
-            base_dir / CONFIG,
-            "tasks",
-        )
-    return base
+    def load_episodes(self, plan: RunPlan) -> dict[tuple[str, str], list]:
+        return plan.extra["episodes"]
 
+    def check_base(self, plan: RunPlan, base_dir: Path) -> None:
+        base_cfg = load_yaml(base_dir / CONFIG) or {}
+        if base_cfg.get("tasks") != plan.cfg.record["tasks"]:
+            raise BenchError(
+                f"the base run was trained on other tasks ({len(base_cfg.get('tasks') or [])}); use the same --tasks",
+                base_dir / CONFIG,
+                "tasks",
+            )
 
-def _train(cfg, method_file, episodes_by_cell, base, run_dir, dev, console, progress):
-    if not (run_dir / "checkpoint.pt").exists():
-        (run_dir / VAL_ACTION_LOG).unlink(missing_ok=True)
-    return train_policy(
-        cfg,
-        method_file,
-        episodes_by_cell,
-        base,
-        run_dir,
-        dev,
-        console,
-        progress,
-        unit="tasks",
-        make_on_log=lambda policy, dataset: ValActionLog(policy, dataset, dev, run_dir / VAL_ACTION_LOG),
-    )
+    def before_training(self, plan: RunPlan, episodes: dict, console: Console) -> dict[str, Any]:
+        if not (plan.run_dir / "checkpoint.pt").exists():
+            (plan.run_dir / VAL_ACTION_LOG).unlink(missing_ok=True)
+        return {}
+
+    def on_log(self, plan: RunPlan):
+        return lambda policy, dataset: ValActionLog(policy, dataset, plan.device, plan.run_dir / VAL_ACTION_LOG)
+
+    def actors(self, plan: RunPlan, policy: torch.nn.Module, normalizers, record: list | None):
+        return lambda agent, task: _actor(policy, normalizers, task, plan.device)
+
+    def load_eval_episodes(self, plan: RunPlan) -> dict[tuple[str, str], list]:
+        return {}  # the evaluation tasks are the training tasks: their validation batches are the training ones
+
+    def evaluate(self, plan: RunPlan, make_actor, console: Console, progress: bool, partial: str | None = None):
+        names = [t for _, t in plan.eval_cells]
+        return _evaluate(make_actor, names, plan.cfg.eval, plan.run_dir, console, progress, partial or EVAL_PARTIAL)
+
+    def metrics(self, plan: RunPlan, cells: dict, train_info: dict[str, Any], eval_s: float) -> dict[str, Any]:
+        return _metrics(plan.cfg, cells, train_info, eval_s)
+
+    def print_results(self, console: Console, title: str, cells: dict) -> None:
+        _print_table(console, title, cells)
+
+    def collect(self, *, tasks: str, episodes: int | None, workers: int, out: Path | None, **_: Any) -> None:
+        """``modp-bench collect --suite metaworld``: MetaWorld's scripted policies' demonstrations."""
+        from .collect import collect_cmd
+
+        collect_cmd(tasks=tasks, episodes=episodes, workers=workers, out=out)
+
+    def report(self, runs: Path | None, out: Path | None) -> None:
+        """``modp-bench report --suite metaworld``: Table 1 from the MetaWorld runs."""
+        from .report import report_metaworld
+
+        report_metaworld(runs or DEFAULT_RUNS, out or Path("results/metaworld"))
 
 
 class ValActionLog:
@@ -278,14 +252,14 @@ class ValActionLog:
             f.write(f"{int(row['step'])},{value}\n")
 
 
-def _evaluate(policy, normalizers, tasks, ev, run_dir, dev, console, progress):
+def _evaluate(make_actor, tasks, ev, run_dir, console, progress, partial: str = EVAL_PARTIAL):
     """Evaluate every task, saving each finished task to eval_tasks.json (a rerun skips it)."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from ..evaluate import load_partial, save_partial
 
-    episodes, max_steps = int(ev["episodes"]), int(ev["max_steps"])
-    partial = run_dir / EVAL_PARTIAL
+    episodes, max_steps = int(ev.episodes), int(ev.max_steps)
+    partial = run_dir / partial
     settings = {"episodes": episodes, "max_steps": max_steps}
     done = load_partial(partial, settings, defaults={"max_steps": MAX_STEPS})
     cells: dict[str, dict[str, Any]] = {}
@@ -306,7 +280,7 @@ def _evaluate(policy, normalizers, tasks, ev, run_dir, dev, console, progress):
             job = bar.add_task("eval", total=max_steps, name=t)
             summary = evaluate_task(
                 t,
-                _actor(policy, normalizers, t, dev),
+                make_actor(AGENT_ID, t),
                 episodes,
                 max_steps=max_steps,
                 on_step=lambda s, job=job: bar.update(job, completed=s + 1),
@@ -331,23 +305,23 @@ def _actor(policy: torch.nn.Module, normalizers, task: str, device: torch.device
         raise BenchError(str(exc.args[0]), None, f"task {task}") from None
 
 
-def _metrics(cfg, cells, train_info, eval_s) -> dict[str, Any]:
+def _metrics(cfg: RunConfig, cells, train_info, eval_s) -> dict[str, Any]:
     n = len(cells)
     once = sum(c["success_once"] for c in cells.values()) / n if n else 0.0
     end = sum(c["success_at_end"] for c in cells.values()) / n if n else 0.0
     env_steps = sum(c.get("mean_steps", 0.0) * c["episodes"] for c in cells.values())
     return {
         "suite": "metaworld",
-        "method": cfg["method"],
-        "mode": cfg["mode"],
-        "seed": cfg["seed"],
-        "profile": cfg["profile"],
-        "train_steps": int(cfg["train"]["steps"]),
-        "tasks": cfg["tasks"],
-        "demos_per_task": min(cfg["demos_per_task"].values()),
-        "val_episodes_per_task": int(cfg["data"]["val_episodes"]),
-        "init": cfg["init"],
-        "freeze_trunk": cfg["freeze_trunk"],
+        "method": cfg.method,
+        "mode": cfg.record["mode"],
+        "seed": cfg.seed,
+        "profile": cfg.profile,
+        "train_steps": int(cfg.train.steps),
+        "tasks": cfg.record["tasks"],
+        "demos_per_task": min(cfg.record["demos_per_task"].values()),
+        "val_episodes_per_task": int(cfg.data.val_episodes),
+        "init": cfg.init,
+        "freeze_trunk": cfg.freeze_trunk,
         **metrics_tail(
             cells,
             (once, end),

@@ -7,10 +7,14 @@ predicting an action chunk of ``horizon`` normalised actions (tanh), trained wit
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import torch
 from torch import nn
 
+from ..config import bounded
+from ..errors import BenchError
+from ..policies import register_policy
 from .keyed import chunk_loss, chunk_output, grouped_call, keyed_heads, keyed_modules, mean_cell_loss
 from .stems import CrossAttentionStem
 from .trunk import FFNWeights, Trunk
@@ -20,16 +24,22 @@ from .trunk import FFNWeights, Trunk
 class ModelConfig:
     """Sizes of an HPT policy. ``baselines/hpt.yaml`` holds named sizes (``default``, ``small``)."""
 
-    d_model: int = 128
-    n_blocks: int = 4
-    n_heads: int = 8
-    n_latents: int = 4
-    n_input_tokens: int = 4
-    stem_hidden: int = 256
-    head_hidden: int = 256
-    horizon: int = 8
-    dropout: float = 0.0
-    smooth_l1_beta: float = 0.05
+    d_model: int = bounded(128, ge=1)
+    n_blocks: int = bounded(4, ge=1)
+    n_heads: int = bounded(8, ge=1)
+    n_latents: int = bounded(4, ge=1)
+    n_input_tokens: int = bounded(4, ge=1)
+    stem_hidden: int = bounded(256, ge=1)
+    head_hidden: int = bounded(256, ge=1)
+    horizon: int = bounded(8, ge=1)
+    dropout: float = bounded(0.0, ge=0.0, lt=1.0)
+    smooth_l1_beta: float = bounded(0.05, gt=0.0)
+
+    def check(self, file: Path | str | None = None) -> None:
+        if self.d_model % self.n_heads:
+            raise BenchError(
+                f"model.d_model {self.d_model} is not divisible by model.n_heads {self.n_heads}", file, "model.d_model"
+            )
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -126,3 +136,8 @@ class HPTPolicy(nn.Module):
     def act(self, agent_obs: torch.Tensor, env_obs: torch.Tensor, agent: str, env: str) -> torch.Tensor:
         """The first action of the predicted chunk, ``[B, A]`` normalised (HPT executes the first action)."""
         return self(agent_obs, env_obs, agent, env)[:, 0]
+
+
+@register_policy("hpt", ModelConfig)
+def build_hpt(cfg: ModelConfig, dims: tuple, sharing: dict | None) -> nn.Module:
+    return HPTPolicy(cfg, *dims, sharing=sharing)

@@ -12,6 +12,8 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
+from ..config import bounded
+from ..policies import register_policy
 from .keyed import chunk_output, grouped_call, keyed_heads, keyed_modules, mean_cell_loss
 
 
@@ -19,11 +21,11 @@ from .keyed import chunk_output, grouped_call, keyed_heads, keyed_modules, mean_
 class MLPConfig:
     """Sizes of an MLP policy (``baselines/mlp.yaml``)."""
 
-    width: int = 256
-    n_layers: int = 3
-    horizon: int = 1
-    dropout: float = 0.0
-    smooth_l1_beta: float = 0.05
+    width: int = bounded(256, ge=1)
+    n_layers: int = bounded(3, ge=1)
+    horizon: int = bounded(1, ge=1)
+    dropout: float = bounded(0.0, ge=0.0, lt=1.0)
+    smooth_l1_beta: float = bounded(0.05, gt=0.0)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -81,3 +83,8 @@ class MLPPolicy(nn.Module):
     def act(self, agent_obs: torch.Tensor, env_obs: torch.Tensor, agent: str, env: str) -> torch.Tensor:
         """The first action of the predicted chunk, ``[B, A]`` normalised."""
         return self(agent_obs, env_obs, agent, env)[:, 0]
+
+
+@register_policy("mlp", MLPConfig)
+def build_mlp(cfg: MLPConfig, dims: tuple, sharing: dict | None) -> nn.Module:
+    return MLPPolicy(cfg, *dims, sharing=sharing)

@@ -26,7 +26,7 @@ from .render import (
     table_rich,
     write_files,
 )
-from .runs import DEFAULT_OUT, DEFAULT_RUNS, RunRecord
+from .runs import RunRecord
 
 
 def _seeds_text(res: MethodResult | None, missing: int = 0) -> str:
@@ -77,7 +77,12 @@ def block_table(block: Block, title: str) -> Table:
         if demos:
             notes.append(demos)
     missing = [x for x in block.missing if x["method"] not in ABLATIONS or not block.main]
-    if missing:
+    if missing and not block.runs:  # a group nobody ran: one line, not a command per missing run
+        notes.append(
+            f"No runs in this group ({len(missing)} missing); `modp-bench sweep --protocol {block.protocol} "
+            f"--groups {block.group}` runs them. The full leaderboard is results/leaderboard.md."
+        )
+    elif missing:
         notes.append(f"Missing runs (— or fewer seeds), {len(missing)}:")
         notes += [f"`{x['command']}`" for x in missing]
     return Table(title, cols, rows, notes)
@@ -192,6 +197,56 @@ STATS_TEXT = (
 )
 
 
+def _nmi_text(diag: Mapping[str, Any] | None, key: str) -> str:
+    p = (diag or {}).get(key) or {}
+    if "nmi" not in p:
+        return MISSING
+    chance = p.get("nmi_chance")
+    return f"{p['nmi']:.2f}" + (f" ({chance:.2f})" if isinstance(chance, (int, float)) else "")
+
+
+def mechanism_table(protocol: str, blocks: Sequence[Block]) -> Table | None:
+    """MoDP's mechanism check per run: success on the evaluation cells under the learned routing, uniform routing
+    over all pairs and another training cell's routing (Wilson 95% intervals), whether the routing acts, and the
+    prototypes' agent / env NMI on the training cells beside its chance level (docs/method.md)."""
+    rows = []
+    for b in blocks:
+        for r in sorted(b.runs, key=lambda r: (r.method, r.seed)):
+            m = r.mechanism
+            if not m:
+                continue
+
+            def est(name: str, m=m) -> str:
+                v = m.get(name) or {}
+                return f"{v['success']:.2f} [{v['ci95'][0]:.2f}, {v['ci95'][1]:.2f}]" if "ci95" in v else MISSING
+
+            acts = m.get("routing_acts")
+            verdict = MISSING if acts is None else ("acts" if acts else "does nothing")
+            diag = m.get("diagnostics_train")
+            rows.append(
+                [
+                    GROUP_TITLES.get(b.group, b.group),
+                    r.method,
+                    str(r.seed),
+                    est("learned"),
+                    est("uniform"),
+                    est("wrong_pair"),
+                    verdict,
+                    _nmi_text(diag, "agent_purity"),
+                    _nmi_text(diag, "env_purity"),
+                ]
+            )
+    if not rows:
+        return None
+    cols = ["Group", "Method", "seed", "learned", "uniform", "wrong pair", "routing", "agent NMI", "env NMI"]
+    notes = [
+        "Success_once on the evaluation cells under each routing (Wilson 95% interval). The routing does nothing "
+        "when the learned and uniform intervals overlap. NMI of the prototype assignment on the training cells' "
+        "validation inputs, with its chance level (labels permuted) in brackets."
+    ]
+    return Table(f"MoDP's mechanism check — protocol {protocol}", cols, rows, notes, left=3)
+
+
 def render_sections(lb: Leaderboard) -> list[tuple[str, list[Table | str]]]:
     """(heading, [tables and text lines]) in document order; shared by the Markdown file and the terminal."""
     sections: list[tuple[str, list[Table | str]]] = []
@@ -201,6 +256,9 @@ def render_sections(lb: Leaderboard) -> list[tuple[str, list[Table | str]]]:
             items.append(block_table(b, f"{GROUP_TITLES.get(b.group, b.group)} — protocol {protocol}"))
         if info["ablation"] is not None:
             items.append(ablation_table(protocol, info["ablation"], info["blocks"]))
+        mech = mechanism_table(protocol, info["blocks"])
+        if mech is not None:
+            items.append(mech)
         items += sweep_lines(lb, protocol, info["blocks"])
         sections.append((_protocol_header(protocol, info), items))
     if lb.apart:
@@ -476,15 +534,3 @@ def report_grid(
 
     (console or Console()).print(f"wrote {', '.join(str(p) for p in files)}", markup=False)
     return lb
-
-
-def report_cmd(suite: str, runs: Path | None, out: Path | None) -> None:
-    """`modp-bench report`: the grid leaderboard here, the MetaWorld Table 1 in metaworld_suite.report."""
-    if suite == "metaworld":
-        from ..metaworld_suite.report import report_metaworld
-
-        report_metaworld(runs or Path("results/metaworld/runs"), out or Path("results/metaworld"))
-        return
-    if suite != "grid":
-        raise BenchError(f"unknown suite {suite!r} (known: grid, metaworld)", None, "--suite")
-    report_grid(runs or DEFAULT_RUNS, out or DEFAULT_OUT)

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import BenchError
-from ..run_folder import METRICS
+from ..run_folder import FAILED, METRICS
 
 DEFAULT_RUNS = Path("results/runs")
 DEFAULT_OUT = Path("results")
@@ -36,6 +36,7 @@ class RunRecord:
     cells: dict[str, dict[str, int]] = field(default_factory=dict)
     timing: dict[str, float] = field(default_factory=dict)
     demos: dict[str, str] = field(default_factory=dict)  # cell -> demonstrations fingerprint (provenance.demos)
+    mechanism: dict[str, Any] = field(default_factory=dict)  # metrics.json "mechanism" (MoDP's routing check)
 
     @property
     def metrics_path(self) -> Path:
@@ -68,11 +69,15 @@ def load_run(path: Path, protocol: str, group: str, method: str, seed: int) -> R
     rec = RunRecord(path, protocol, group, method, seed, complete=False)
     mpath = rec.metrics_path
     if not mpath.is_file():
-        rec.reason = "no metrics.json (running, killed or failed; see run.log in the folder)"
+        rec.reason = _failed_reason(path) or "no metrics.json (running, killed or failed; see run.log in the folder)"
         return rec
     try:
-        m = json.loads(mpath.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
+        m = json.loads(mpath.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise BenchError(
+            f"not UTF-8 text (byte {exc.start}: {exc.reason}); a foreign or damaged file?", mpath
+        ) from None
+    except (OSError, json.JSONDecodeError, RecursionError) as exc:
         rec.reason = f"metrics.json unreadable ({exc.__class__.__name__}: {exc})"
         return rec
     if not isinstance(m, dict):
@@ -116,10 +121,23 @@ def load_run(path: Path, protocol: str, group: str, method: str, seed: int) -> R
                 raise BenchError(f"{c[rate]} != {cnt}/episodes = {k}/{n}", mpath, f"{w}{rate}")
             counts[cnt] = k
         rec.cells[str(key)] = counts
+    mech = m.get("mechanism")
+    rec.mechanism = mech if isinstance(mech, dict) else {}
     timing = m.get("timing") if isinstance(m.get("timing"), dict) else {}
     rec.timing = {k: float(v) for k, v in timing.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
     rec.complete = True
     return rec
+
+
+def _failed_reason(run_dir: Path) -> str | None:
+    """The reason recorded in ``failed.json`` (training stopped on a non-finite loss), or None."""
+    try:
+        rec = json.loads((run_dir / FAILED).read_text(encoding="utf-8"))
+    except (OSError, ValueError, RecursionError):
+        return None
+    if not isinstance(rec, dict):
+        return None
+    return f"failed at step {rec.get('step', '?')}: {rec.get('reason', 'see failed.json')} (see {FAILED})"
 
 
 def discover_runs(root: Path) -> list[RunRecord]:
@@ -141,7 +159,7 @@ def read_sweeps(root: Path, protocol: str) -> list[dict]:
     if not path.is_file():
         return []
     out = []
-    for line in path.read_text().splitlines():
+    for line in path.read_text(encoding="utf-8", errors="replace").splitlines():  # a damaged line is skipped
         try:
             rec = json.loads(line)
         except json.JSONDecodeError:
