@@ -153,3 +153,173 @@ def test_every_robot_root_is_unrotated_and_live_features_match(grid, agent: str,
         assert 0.0 <= a[0, 6] <= 1.0 + 1e-5 and np.isfinite(e).all()
     finally:
         env_.close()
+
+
+# -- the same tool pose relative to the same target: the same shared features on every robot, at every base yaw ---
+#: What docs/interface.md says each family's TCP frame is: (approach, closing) local axes; Panda and xArm6
+#: approach along local z, Fetch's gripper_link along local x; the fingers close along local y.
+LOCAL_AXES = {"panda": ((0, 0, 1), (0, 1, 0)), "xarm6": ((0, 0, 1), (0, 1, 0)), "fetch": ((1, 0, 0), (0, 1, 0))}
+#: Finger joint values at half opening (Panda 0.04 per finger open, xArm6 knuckle 0 open .. 0.81 closed, Fetch
+#: 0.05 per finger open), ``(qpos size, {index: value})``.
+HALF_OPEN = {"panda": (9, {7: 0.02, 8: 0.02}), "xarm6": (12, {6: 0.405}), "fetch": (15, {13: 0.025, 14: 0.025})}
+FETCH_YAWS = [0.0, 0.3, -1.2, math.pi / 2, 3.0]
+
+
+def rot_z(yaw: float) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
+def rot_y(angle: float) -> np.ndarray:
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+def matrix_to_quat(r: np.ndarray) -> np.ndarray:
+    """A rotation matrix as a (w, x, y, z) quaternion (Shepperd's method; independent of interface.py)."""
+    tr = np.trace(r)
+    if tr > 0:
+        s = 2 * math.sqrt(1 + tr)
+        q = [s / 4, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s]
+    else:
+        i = int(np.argmax(np.diag(r)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2 * math.sqrt(1 + r[i, i] - r[j, j] - r[k, k])
+        q = [0.0] * 4
+        q[0] = (r[k, j] - r[j, k]) / s
+        q[1 + i], q[1 + j], q[1 + k] = s / 4, (r[j, i] + r[i, j]) / s, (r[k, i] + r[i, k]) / s
+    return np.asarray(q)
+
+
+#: The tool in the robot's base frame: its approach and closing axes, and where it is.
+TOOL_FRAME = rot_z(0.4) @ rot_y(2.5)  # columns: approach, closing, approach x closing
+APPROACH, CLOSING = TOOL_FRAME[:, 0], TOOL_FRAME[:, 1]
+TCP = np.array([0.1, 0.05, 0.3])
+#: Base-frame vectors the env features are: tool -> object, object -> goal (bin), tool -> handle, drawer axis.
+TO_OBJ, OBJ_TO_GOAL = np.array([0.12, -0.03, -0.25]), np.array([0.2, 0.1, 0.0])
+TO_HANDLE, DRAWER_AXIS = np.array([0.3, -0.1, 0.05]), np.array([-0.8, 0.6, 0.0])
+
+
+def tool_pose_obs(grid, agent: str, env: str, yaw: float = 0.0, base=(0.0, 0.0), rng=None) -> dict:
+    """Synthetic state_dict arrays (one step) of ``agent`` in ``env`` with the tool at TOOL_FRAME / TCP in the
+    base frame, the base at ``base`` (world x, y) turned by ``yaw`` (Fetch only; fixed arms stand unrotated),
+    half open, the other joints at random values and the targets at the base-frame offsets above."""
+    family = grid.agents[agent].family
+    world = rot_z(yaw)
+
+    def point(p_base: np.ndarray) -> np.ndarray:  # a base-frame point in the world
+        return np.array([base[0], base[1], 0.0]) + world @ p_base
+
+    axes = np.stack([np.asarray(a, float) for a in LOCAL_AXES[family]], 1)
+    local = np.concatenate([axes, np.cross(axes[:, 0], axes[:, 1])[:, None]], 1)  # the TCP frame's local tool axes
+    tcp_rot = world @ TOOL_FRAME @ local.T  # world rotation of the TCP link: its local axes onto the tool's
+    n, fingers = HALF_OPEN[family]
+    rng = rng or np.random.default_rng(0)
+    qpos = rng.uniform(-1, 1, n)
+    for i, v in fingers.items():
+        qpos[i] = v
+    if family == "fetch":
+        qpos[:3] = [base[0], base[1], yaw]
+    obj = point(TCP + TO_OBJ)
+    extra = {
+        "tcp_pose": np.concatenate([point(TCP), matrix_to_quat(tcp_rot)]),
+        "obj_pose": np.concatenate([obj, matrix_to_quat(rot_z(1.0))]),
+        "goal_pos": obj + world @ OBJ_TO_GOAL,
+        "bin_pos": obj + world @ OBJ_TO_GOAL,
+        "tcp_to_obj_pos": world @ TO_OBJ,
+        "is_grasped": np.array([1.0]),
+        "tcp_to_handle_pos": world @ TO_HANDLE,
+        "drawer_axis": world @ DRAWER_AXIS,
+        "drawer_qpos": np.array([0.07]),
+        "open_frac": np.array([0.35]),
+    }
+    arrays = {"agent": {"qpos": qpos, "qvel": rng.uniform(-1, 1, n)}, "extra": extra}
+    return {part: {k: np.asarray(v, np.float32).reshape(1, -1) for k, v in d.items()} for part, d in arrays.items()}
+
+
+#: The shared features of that tool pose, written out from the definitions in docs/interface.md.
+EXPECTED_ENV = {
+    "e1": np.concatenate([TO_HANDLE, DRAWER_AXIS, [0.07, 0.35]]),  # drawer: tool->handle, axis, qpos, fraction
+    "e4": np.concatenate([TO_OBJ, OBJ_TO_GOAL]),  # PushCube: tool->cube, cube->goal
+    "e5": np.concatenate([TO_OBJ, OBJ_TO_GOAL, [1.0]]),  # PlaceSphere: tool->sphere, sphere->bin, grasped
+}
+EXPECTED_AGENT = np.concatenate([APPROACH, CLOSING, [0.5]])
+
+
+def robot_poses(grid) -> list[tuple[str, float, tuple[float, float]]]:
+    """Every agent of the grid at its base; every Fetch variant also at the other yaws and elsewhere on the floor."""
+    out = []
+    for agent, spec in grid.agents.items():
+        if spec.family == "fetch":
+            out += [(agent, yaw, (-1.05 + 0.2 * i, 0.3 * i)) for i, yaw in enumerate(FETCH_YAWS)]
+        else:
+            out.append((agent, 0.0, (-0.615, 0.0)))
+    return out
+
+
+@pytest.mark.parametrize("env", ["e1", "e2", "e3", "e4", "e5"])
+def test_same_tool_pose_gives_the_same_shared_features_on_every_robot(grid, env: str) -> None:
+    """Panda, xArm6 and the three Fetch variants (each at five base yaws and positions, random arm joints): the
+    same tool pose relative to the same targets is the same agent part and the same env part."""
+    iface = get_interface("shared", grid)
+    families = {grid.agents[a].family for a, _, _ in robot_poses(grid)}
+    assert families == {"panda", "xarm6", "fetch"}
+    expected_env = EXPECTED_ENV["e1" if grid.envs[env].env_id == "ModpDrawer-v1" else env]
+    for i, (agent, yaw, base) in enumerate(robot_poses(grid)):
+        obs = tool_pose_obs(grid, agent, env, yaw, base, np.random.default_rng(i))
+        a, e = iface.encode_obs(obs, agent, env)
+        where = f"{agent} ({grid.agents[agent].family}) yaw {yaw:.2f}"
+        assert np.allclose(a[0], EXPECTED_AGENT, atol=1e-5), where
+        assert np.allclose(e[0], expected_env, atol=1e-5), where
+
+
+def test_shared_features_ignore_joints_and_follow_the_tool(grid) -> None:
+    """Other joint values (the null space of the same tool pose) change nothing; another tool pose does."""
+    iface = get_interface("shared", grid)
+    ref = iface.encode_obs(tool_pose_obs(grid, "a2", "e4", 0.3, rng=np.random.default_rng(1)), "a2", "e4")
+    other = iface.encode_obs(tool_pose_obs(grid, "a2", "e4", 0.3, rng=np.random.default_rng(2)), "a2", "e4")
+    assert np.array_equal(ref[0], other[0]) and np.array_equal(ref[1], other[1])
+    turned = tool_pose_obs(grid, "a2", "e4", 0.3)
+    turned["extra"]["tcp_pose"][0, 3:] = matrix_to_quat(rot_z(0.3) @ rot_z(0.5) @ TOOL_FRAME)  # another tool pose
+    a, _ = iface.encode_obs(turned, "a2", "e4")
+    assert not np.allclose(a[0, :6], ref[0][0, :6], atol=1e-3)
+    # a base yawed without the tool moving in the world: the tool turns the other way in the base frame
+    moved = tool_pose_obs(grid, "a2", "e4", 0.3)
+    moved["agent"]["qpos"][0, 2] = 0.8
+    a, e = iface.encode_obs(moved, "a2", "e4")
+    assert np.allclose(a[0, :3], rot_z(-0.5) @ APPROACH, atol=1e-5)
+    assert np.allclose(e[0, :3], rot_z(-0.5) @ TO_OBJ, atol=1e-5)
+
+
+@pytest.mark.sim
+def test_live_tool_axes_mean_the_same_on_every_family_and_turn_with_the_base(grid) -> None:
+    """In the simulator: on Fetch, xArm6 and Panda the closing axis lies along the line between the two fingers
+    and the approach axis is perpendicular to it, pointing down at the reset pose (docs/interface.md's reading
+    of each family's TCP frame); turning Fetch's base (its yaw joint) with the arm joints fixed leaves the
+    base-frame tool features as they were."""
+    from modp_bench.grid.make import make_cell_env
+    from modp_bench.interface import obs_arrays
+
+    iface = get_interface("shared", grid)
+    for agent in ("a1", "a4", "a5"):
+        env = make_cell_env(grid, agent, "e4")
+        try:
+            obs, _ = env.reset(seed=0)
+            u = env.unwrapped
+            a, _ = iface.encode_obs(obs_arrays(obs), agent, "e4")
+            approach, closing = a[0, :3], a[0, 3:6]
+            f1, f2 = (link.pose.p.cpu().numpy().reshape(-1) for link in (u.agent.finger1_link, u.agent.finger2_link))
+            fingers = (f2 - f1) / np.linalg.norm(f2 - f1)  # world = base frame at yaw 0 and for the fixed arms
+            assert abs(float(closing @ fingers)) > 0.99, (agent, closing, fingers)
+            assert abs(float(approach @ closing)) < 1e-5 and approach[2] < -0.8, (agent, approach)
+            if grid.agents[agent].family == "fetch":
+                for yaw in (0.7, -2.0, 3.0):
+                    q = u.agent.robot.get_qpos().clone()
+                    q[0, 2] = yaw
+                    u.agent.robot.set_qpos(q)  # moves every link at once (no physics step)
+                    turned = u.get_obs()
+                    assert float(turned["agent"]["qpos"][0, 2]) == pytest.approx(yaw, abs=1e-6)
+                    b, _ = iface.encode_obs(obs_arrays(turned), agent, "e4")
+                    assert np.allclose(b, a, atol=1e-5), (yaw, b, a)
+        finally:
+            env.close()

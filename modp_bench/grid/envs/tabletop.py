@@ -4,7 +4,8 @@ Upstream ``TableSceneBuilder`` places Fetch only when the uid is the literal ``"
 (``fetch_a1`` ...) would be left at the origin, inside the table. These subclasses place every Fetch-family
 robot like ``fetch`` (base at ``fetch_base_x``, torso up, wheels' collision bit on the ground) and, because
 Fetch's reach at table height ends near x = +0.05 (docs/grid.md), shift the objects' spawn region by
-``fetch_workspace_dx`` towards a Fetch-family robot. Success tests, rewards and observations are upstream's.
+``fetch_workspace_dx`` towards a Fetch-family robot. Success tests, rewards and observations are upstream's, but
+for PlaceSphere's grasp flag in an episode's first observation (:meth:`ModpPlaceSphereEnv.evaluate`).
 """
 
 from __future__ import annotations
@@ -94,3 +95,13 @@ class ModpPlaceSphereEnv(_GridTabletopMixin, PlaceSphereEnv):
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict) -> None:
         super()._initialize_episode(env_idx, options)
         self._place_robot_and_shift([self.obj, self.bin])
+
+    def evaluate(self) -> dict:
+        """Upstream's, except that no episode starts with the sphere grasped. ``agent.is_grasping`` reads the
+        contacts of the last physics step, which right after a reset are the previous episode's (the CPU sim
+        keeps them until the next step): a reused env whose last episode ended holding the sphere reported
+        ``is_grasped`` 1 in its reset observation where a fresh env reports 0, so the first observation of an
+        episode depended on the episodes the env had run before (tests/test_lockstep.py)."""
+        info = super().evaluate()
+        info["is_obj_grasped"] = info["is_obj_grasped"] & (self.elapsed_steps > 0)
+        return info
