@@ -13,6 +13,11 @@ action the policy predicts and back, and says which cells share stems, heads and
   (``env_id``: the three drawers share one), one head for the 6 end-effector entries and the gripper (its
   action canonicalised to +1 open) shared by every robot, and a head per family for the entries only that
   family has (Fetch's body and base).
+- ``proprio``: HPT's own layout. Each robot's proprioception enters through its own stem and normaliser (keyed
+  by agent id, as HPT keys proprioception stems by embodiment): ``shared``'s tool features followed by the
+  joint positions of the arm and body, each relative to that robot's own joint range, ``2 (q - low) / (high -
+  low) - 1`` (the grid's narrowed limits where it sets them), or ``sin q, cos q`` for an unbounded (roll)
+  joint. Env features, env stems and normalisers, and the heads and the action encoding are ``shared``'s.
 
 Arrays are per step: every function takes and returns ``[T, ...]``.
 """
@@ -28,7 +33,7 @@ from .errors import BenchError
 from .grid.config import Grid
 from .grid.families import BASE_YAW_QPOS, GRIPPERS, SHARED_ACTION_DIM, TCP_AXES
 
-INTERFACES = ("per-agent", "shared")
+INTERFACES = ("per-agent", "shared", "proprio")
 #: The stem / normaliser key every robot shares under ``shared``.
 ROBOT_KEY = "robot"
 #: The head key of the shared end-effector + gripper entries under ``shared``.
@@ -204,7 +209,90 @@ ENV_FEATURES = {
     ),
 }
 
-_CLASSES = {"per-agent": Interface, "shared": SharedInterface}
+#: Joints in ``qpos`` order per family (ManiSkill 3.0.1's active joints; tests/test_interface_proprio.py checks
+#: them in the simulator), and which of them enter ``proprio``'s agent part: the arm and the body, not Fetch's
+#: base (``root_x``, ``root_y``: a position in the world; ``root_z_rotation``: a heading in the world, which the
+#: base frame already removes) and not the finger joints (the tool features' gripper opening says it).
+QPOS_JOINTS: dict[str, tuple[str, ...]] = {
+    "panda": tuple(f"panda_joint{i}" for i in range(1, 8)) + ("panda_finger_joint1", "panda_finger_joint2"),
+    "xarm6": tuple(f"joint{i}" for i in range(1, 7))
+    + tuple(
+        f"{j}_joint"
+        for j in "left_outer_knuckle left_inner_knuckle right_outer_knuckle right_inner_knuckle left_inner_finger "
+        "right_inner_finger".split()
+    ),
+    "fetch": tuple(
+        f"{j}_joint"
+        for j in "root_x_axis root_y_axis root_z_rotation torso_lift head_pan shoulder_pan head_tilt shoulder_lift "
+        "upperarm_roll elbow_flex forearm_roll wrist_flex wrist_roll r_gripper_finger l_gripper_finger".split()
+    ),
+}
+PROPRIO_JOINTS: dict[str, tuple[str, ...]] = {
+    "panda": QPOS_JOINTS["panda"][:7],
+    "xarm6": QPOS_JOINTS["xarm6"][:6],
+    "fetch": QPOS_JOINTS["fetch"][3:13],
+}
+#: Number of tool features (``shared``'s agent part) at the start of ``proprio``'s agent part.
+TOOL_DIM = 7
+
+
+class ProprioInterface(SharedInterface):
+    """``proprio``: HPT's layout, a proprioception stem per embodiment over ``shared``'s tool features plus
+    range-relative joint positions; env part, heads and actions as ``shared`` (module docstring)."""
+
+    name = "proprio"
+
+    def __init__(self, grid: Grid) -> None:
+        super().__init__(grid)
+        self._joints: dict[str, list[tuple[int, float, float]]] = {}
+
+    def agent_key(self, agent: str) -> str:
+        self.family(agent)  # an unknown family: BenchError
+        return agent
+
+    def joint_ranges(self, agent: str) -> list[tuple[int, float, float]]:
+        """``[(qpos index, low, high), ...]`` of the joints in ``agent``'s proprioception, in ``qpos`` order: the
+        URDF limits of its robot (the base robot's for a variant) with the grid's ``joint_limits`` over them;
+        ``low = -inf, high = inf`` for an unbounded joint."""
+        if agent not in self._joints:
+            from .runtime import configure
+
+            configure()  # before mani_skill is imported: where it finds the robots' URDFs
+            from .grid.agents import stock_joint_limits  # reads the URDF, builds no simulator
+
+            spec = self.grid.agents[agent]
+            fam = self.family(agent)
+            limits = {**stock_joint_limits(spec.base_uid or spec.robot_uid), **spec.joint_limits}
+            missing = [j for j in PROPRIO_JOINTS[fam] if j not in limits]
+            if missing:
+                raise BenchError(
+                    f"the proprio interface reads {', '.join(missing)}, which {spec.robot_uid} has not",
+                    self.grid.source,
+                    f"agents.{agent}.robot_uid",
+                )
+            names = QPOS_JOINTS[fam]
+            self._joints[agent] = [(names.index(j), *map(float, limits[j])) for j in PROPRIO_JOINTS[fam]]
+        return self._joints[agent]
+
+    def joint_features(self, qpos: np.ndarray, agent: str) -> np.ndarray:
+        """``[T, n]``: per joint ``2 (q - low) / (high - low) - 1`` (-1 at the low limit, +1 at the high one; not
+        clipped), or ``sin q, cos q`` where the joint is unbounded."""
+        cols = []
+        for i, low, high in self.joint_ranges(agent):
+            q = qpos[:, i]
+            if np.isfinite(low) and np.isfinite(high):
+                cols.append(2.0 * (q - low) / (high - low) - 1.0)
+            else:
+                cols += [np.sin(q), np.cos(q)]
+        return np.stack(cols, 1).astype(np.float32)
+
+    def encode_obs(self, obs: ObsArrays, agent: str, env: str) -> tuple[np.ndarray, np.ndarray]:
+        tool, env_vec = super().encode_obs(obs, agent, env)
+        joints = self.joint_features(rows(obs["agent"]["qpos"]), agent)
+        return np.concatenate([tool, joints], 1), env_vec
+
+
+_CLASSES = {"per-agent": Interface, "shared": SharedInterface, "proprio": ProprioInterface}
 
 
 def get_interface(name: str, grid: Grid, file: str | None = None) -> Interface:
