@@ -8,7 +8,11 @@ evaluation data these functions report
   env, **purity** (each prototype votes for its majority label; share of samples whose label wins) and
   **consistency** (each label votes for its majority prototype; share of samples on it);
 * leakage: NMI of the agent prototypes with the env and of the env prototypes with the agent (near 0 when the
-  two factors are disentangled).
+  two factors are disentangled);
+* chance levels beside them: ``nmi_chance``, the mean NMI of the same assignment with the labels randomly
+  permuted (20 permutations, numpy Generator seed 0), and ``purity_chance``, the majority label's share (the
+  purity of putting every sample in one cluster). A score is informative only as far as it exceeds its chance
+  level: with few labels or few samples, NMI and purity are far from 0 by chance alone.
 
 Everything is plain numpy and JSON-able; ``run.py`` stores it as ``metrics.json["diagnostics"]``.
 """
@@ -22,12 +26,21 @@ from pathlib import Path
 import numpy as np
 
 
-def _contingency(labels: Sequence[str], clusters: np.ndarray) -> np.ndarray:
-    names = sorted(set(labels))
-    li = np.array([names.index(x) for x in labels])
-    table = np.zeros((len(names), int(clusters.max()) + 1 if clusters.size else 0))
-    np.add.at(table, (li, clusters), 1.0)
+def _codes(labels: Sequence[str]) -> tuple[np.ndarray, int]:
+    """Integer codes of ``labels`` (their index in the sorted distinct labels) and the number of labels."""
+    names, codes = np.unique(np.asarray(labels, dtype=str), return_inverse=True)
+    return codes.reshape(-1), len(names)
+
+
+def _table(codes: np.ndarray, n_labels: int, clusters: np.ndarray) -> np.ndarray:
+    table = np.zeros((n_labels, int(clusters.max()) + 1 if clusters.size else 0))
+    np.add.at(table, (codes, clusters), 1.0)
     return table
+
+
+def _contingency(labels: Sequence[str], clusters: np.ndarray) -> np.ndarray:
+    codes, n_labels = _codes(labels)
+    return _table(codes, n_labels, np.asarray(clusters, dtype=int))
 
 
 def _entropy(p: np.ndarray) -> float:
@@ -35,9 +48,7 @@ def _entropy(p: np.ndarray) -> float:
     return float(-(p * np.log(p)).sum())
 
 
-def nmi(labels: Sequence[str], clusters: np.ndarray) -> float:
-    """Normalised mutual information ``I(L; C) / ((H(L) + H(C)) / 2)``; 1 when both are constant and equal."""
-    table = _contingency(labels, np.asarray(clusters, dtype=int))
+def _nmi_of_table(table: np.ndarray) -> float:
     n = table.sum()
     if n == 0:
         return 0.0
@@ -51,10 +62,43 @@ def nmi(labels: Sequence[str], clusters: np.ndarray) -> float:
     return max(0.0, mi / ((hl + hc) / 2))
 
 
+def nmi(labels: Sequence[str], clusters: np.ndarray) -> float:
+    """Normalised mutual information ``I(L; C) / ((H(L) + H(C)) / 2)``; 1 when both are constant and equal."""
+    return _nmi_of_table(_contingency(labels, clusters))
+
+
+#: Label permutations behind :func:`nmi_chance` and the numpy Generator seed that draws them.
+CHANCE_PERMUTATIONS = 20
+CHANCE_SEED = 0
+
+
+def nmi_chance(
+    labels: Sequence[str], clusters: np.ndarray, permutations: int = CHANCE_PERMUTATIONS, seed: int = CHANCE_SEED
+) -> float:
+    """The NMI that the same assignment reaches by chance: mean :func:`nmi` over ``permutations`` random
+    permutations of the labels (``numpy.random.default_rng(seed)``), clusters and label counts unchanged."""
+    codes, n_labels = _codes(labels)
+    clusters = np.asarray(clusters, dtype=int)
+    if codes.size == 0:
+        return 0.0
+    rng = np.random.default_rng(seed)
+    scores = [_nmi_of_table(_table(rng.permutation(codes), n_labels, clusters)) for _ in range(permutations)]
+    return float(np.mean(scores))
+
+
 def purity(labels: Sequence[str], clusters: np.ndarray) -> float:
     """Share of samples whose label is the majority label of their cluster (prototype -> label)."""
     table = _contingency(labels, np.asarray(clusters, dtype=int))
     return float(table.max(0).sum() / max(table.sum(), 1.0))
+
+
+def purity_chance(labels: Sequence[str]) -> float:
+    """The majority label's share of the samples: the purity of one cluster holding every sample (the least any
+    assignment reaches)."""
+    codes, n_labels = _codes(labels)
+    if codes.size == 0:
+        return 0.0
+    return float(np.bincount(codes, minlength=n_labels).max() / codes.size)
 
 
 def consistency(labels: Sequence[str], clusters: np.ndarray) -> float:
@@ -77,7 +121,9 @@ def prototype_diagnostics(w_agent: np.ndarray, w_env: np.ndarray, agents: Sequen
     def scores(labels: Sequence[str], clusters: np.ndarray) -> dict[str, float]:
         return {
             "nmi": round(nmi(labels, clusters), 6),
+            "nmi_chance": round(nmi_chance(labels, clusters), 6),
             "purity": round(purity(labels, clusters), 6),
+            "purity_chance": round(purity_chance(labels), 6),
             "consistency": round(consistency(labels, clusters), 6),
         }
 
@@ -93,7 +139,9 @@ def prototype_diagnostics(w_agent: np.ndarray, w_env: np.ndarray, agents: Sequen
         "env_purity": scores(envs, ce),
         "leakage": {
             "agent_prototypes_vs_env_nmi": round(nmi(envs, ca), 6),
+            "agent_prototypes_vs_env_nmi_chance": round(nmi_chance(envs, ca), 6),
             "env_prototypes_vs_agent_nmi": round(nmi(agents, ce), 6),
+            "env_prototypes_vs_agent_nmi_chance": round(nmi_chance(agents, ce), 6),
         },
         "mean_normalised_entropy": {"agent": mean_entropy(w_agent), "env": mean_entropy(w_env)},
     }

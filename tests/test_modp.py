@@ -423,7 +423,12 @@ def test_config_validation_and_full_config() -> None:
         MoDPConfig.from_dict({"sparsity": "l0"})
     with pytest.raises(BenchError, match="modp.gamma"):
         MoDPConfig.from_dict({"gamma": "high"})
-    assert MoDPConfig.from_dict({"num_prototypes": "4", "aepd_loss": "false"}).num_pairs == 16
+    for key, text in (("num_prototypes", "4"), ("aepd_loss", "false"), ("gamma", "0.1")):  # no string coercion
+        with pytest.raises(BenchError, match=f"modp.{key}: expected"):
+            MoDPConfig.from_dict({key: text})
+    with pytest.raises(BenchError, match="modp.lambda_o: must be a finite number"):
+        MoDPConfig.from_dict({"lambda_o": float("nan")})
+    assert MoDPConfig.from_dict({"num_prototypes": 4, "aepd_loss": False}).num_pairs == 16
     # run.py passes the whole resolved method config: its modp section is used, errors name the file
     m = MoDPPolicy.from_base(base_policy(), {"method": "modp", "policy": "modp", "modp": SMALL})
     assert m.cfg.num_prototypes == 3

@@ -14,16 +14,20 @@ Every choice made where the paper is ambiguous is in docs/method.md; the policy 
 
 from __future__ import annotations
 
+import contextlib
 import copy
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..config import bounded, load_section
 from ..errors import BenchError
+from ..policies import PolicySpec, register_spec
 from . import aepd as A
 from . import ppd
 from . import routing as R
@@ -31,6 +35,8 @@ from .hpt import HPTPolicy
 from .trunk import FFNWeights
 
 IMITATION_LOSSES = ("smooth_l1", "mse")
+#: Routings a run is evaluated under besides the learned one (:meth:`MoDPPolicy.evaluation_variants`).
+ROUTE_VARIANTS = ("uniform", "wrong_pair")
 EMBEDDINGS = ("mean", "agent_env_mean")
 ROUTE_IMPLS = ("batched", "naive")
 
@@ -39,82 +45,53 @@ ROUTE_IMPLS = ("batched", "naive")
 class MoDPConfig:
     """The ``modp:`` section of a method YAML (baselines/modp*.yaml); defaults are the shipped method."""
 
-    num_prototypes: int = 6  # K_α = K_ε (§5.1); P = K² policy prototypes
-    proto_dim: int = 64  # d_α = d_ε (§5.1; Eq. 5 needs them equal)
-    embedding: str = "mean"  # x: mean of all stem tokens [d] | agent_env_mean: agent-token mean ⊕ env-token mean [2d]
-    encoder_hidden: int = 256  # hidden width of the two-layer ReLU heads f_α, f_ε
+    num_prototypes: int = bounded(6, ge=1)  # K_α = K_ε (§5.1); P = K² policy prototypes
+    proto_dim: int = bounded(64, ge=1)  # d_α = d_ε (§5.1; Eq. 5 needs them equal)
+    # x: mean of all stem tokens [d] | agent_env_mean: agent-token mean ⊕ env-token mean [2d]
+    embedding: str = bounded("mean", choices=EMBEDDINGS)
+    encoder_hidden: int = bounded(256, ge=1)  # hidden width of the two-layer ReLU heads f_α, f_ε
     aepd_loss: bool = True  # Table 3 column "L_AEPD"
-    lambda_aepd: float = 1.0  # weight of L_AEPD beside the imitation loss (Alg. 1 lines 11-14)
-    lambda_cr: float = 1.0  # Eq. 4, compositional term
-    lambda_o: float = 0.1  # Eq. 7
-    lambda_s: float = 0.01  # Eq. 7
-    sparsity: str = "entropy"  # Eq. 6: entropy (shipped) | l1_as_printed (identically 2, zero gradient)
-    imitation_loss: str = "smooth_l1"  # Eq. 11: smooth_l1 (HPT's, β from the HPT config) | mse (as printed)
-    gamma: float = 0.05  # Eq. 9 threshold on the per-(pair, matrix) max-normalised sensitivity
-    route_topk: int = 2  # Eq. 10: 0 = exact mixture over all pairs; k = k heaviest pairs per sample
-    route_impl: str = "batched"  # exact mixture: batched (one trunk call) | naive (P forwards; bench/tests)
-    mask_momentum: float = 0.9  # Eq. 12 λ
-    mask_update_every: int = 100  # steps between Eq. 12 updates (re-thresholding)
-    proto_momentum: float = 0.0  # Alg. 1 line 15 for P_α, P_ε: 0 = gradient only (docs/method.md)
-    cell_mean_momentum: float = 0.9  # running per-cell mean embedding (Eq. 4 compositional target)
-    sensitivity_batches: int = 4  # batches for the initial masks (Eq. 9)
-    prepare_batch_size: int = 256  # samples per prepare() batch (AEPD warm-up and Eq. 9), split over cells
-    aepd_warmup_steps: int = 200  # L_AEPD-only steps before Eq. 9 (prototype weights must mean something)
-    aepd_warmup_lr: float = 1e-3
+    lambda_aepd: float = bounded(1.0, ge=0.0)  # weight of L_AEPD beside the imitation loss (Alg. 1 lines 11-14)
+    lambda_cr: float = bounded(1.0, ge=0.0)  # Eq. 4, compositional term
+    lambda_o: float = bounded(0.1, ge=0.0)  # Eq. 7
+    lambda_s: float = bounded(0.01, ge=0.0)  # Eq. 7
+    # Eq. 6: entropy (shipped) | l1_as_printed (identically 2, zero gradient)
+    sparsity: str = bounded("entropy", choices=tuple(A.SPARSITY_TERMS))
+    # Eq. 11: smooth_l1 (HPT's, β from the HPT config) | mse (as printed)
+    imitation_loss: str = bounded("smooth_l1", choices=IMITATION_LOSSES)
+    gamma: float = bounded(0.05, ge=0.0, lt=1.0)  # Eq. 9 threshold on the per-(pair, matrix) max-normalised sensitivity
+    route_topk: int = bounded(2, ge=0)  # Eq. 10: 0 = exact mixture over all pairs; k = k heaviest pairs per sample
+    route_impl: str = bounded("batched", choices=ROUTE_IMPLS)  # exact mixture: batched (one trunk call) | naive
+    mask_momentum: float = bounded(0.9, ge=0.0, lt=1.0)  # Eq. 12 λ
+    mask_update_every: int = bounded(100, ge=1)  # steps between Eq. 12 updates (re-thresholding)
+    proto_momentum: float = bounded(0.0, ge=0.0, lt=1.0)  # Alg. 1 line 15 for P_α, P_ε: 0 = gradient only
+    cell_mean_momentum: float = bounded(0.9, ge=0.0, lt=1.0)  # running per-cell mean embedding (Eq. 4 target)
+    sensitivity_batches: int = bounded(4, ge=1)  # batches for the initial masks (Eq. 9)
+    prepare_batch_size: int = bounded(256, ge=1)  # samples per prepare() batch (AEPD warm-up and Eq. 9)
+    aepd_warmup_steps: int = bounded(
+        200, ge=0
+    )  # L_AEPD-only steps before Eq. 9 (prototype weights must mean something)
+    aepd_warmup_lr: float = bounded(1e-3, ge=0.0)
     policy_prototypes: bool = True  # Table 3 column "Policy Prototypes"
     agent_env_prototypes: bool = True  # Table 3 column "Agent-Env Prototypes"
 
     @classmethod
     def from_dict(cls, cfg: dict[str, Any] | None, source: str | None = None) -> MoDPConfig:
-        """Typed, validated config; unknown keys and bad values raise BenchError naming ``modp.<key>``."""
-        cfg = dict(cfg or {})
-        types = {f.name: f.type for f in fields(cls)}
-        unknown = sorted(set(cfg) - set(types))
-        if unknown:
-            raise BenchError(f"unknown key (known: {', '.join(types)})", source, f"modp.{unknown[0]}")
-        values = {}
-        for key, raw in cfg.items():
-            values[key] = _coerce(raw, types[key], source, f"modp.{key}")
-        out = cls(**values)
-        out._validate(source)
-        return out
+        """The typed section (:func:`modp_bench.config.load_section`); errors name ``modp.<key>``."""
+        return load_section(cls, cfg, source, "modp")
 
-    def _validate(self, source: str | None) -> None:
-        def bad(field: str, msg: str) -> BenchError:
-            return BenchError(msg, source, f"modp.{field}")
-
-        for name in (
-            "num_prototypes",
-            "proto_dim",
-            "encoder_hidden",
-            "mask_update_every",
-            "sensitivity_batches",
-            "prepare_batch_size",
-        ):
-            if getattr(self, name) < 1:
-                raise bad(name, "must be >= 1")
-        for name in ("lambda_aepd", "lambda_cr", "lambda_o", "lambda_s", "aepd_warmup_lr"):
-            if getattr(self, name) < 0:
-                raise bad(name, "must be >= 0")
-        if self.aepd_warmup_steps < 0:
-            raise bad("aepd_warmup_steps", "must be >= 0")
-        for name in ("gamma", "mask_momentum", "proto_momentum", "cell_mean_momentum"):
-            if not 0.0 <= getattr(self, name) < 1.0:
-                raise bad(name, "must be in [0, 1)")
-        if self.sparsity not in A.SPARSITY_TERMS:
-            raise bad("sparsity", f"{self.sparsity!r} is not one of {', '.join(A.SPARSITY_TERMS)}")
-        if self.imitation_loss not in IMITATION_LOSSES:
-            raise bad("imitation_loss", f"{self.imitation_loss!r} is not one of {', '.join(IMITATION_LOSSES)}")
-        if self.embedding not in EMBEDDINGS:
-            raise bad("embedding", f"{self.embedding!r} is not one of {', '.join(EMBEDDINGS)}")
-        if self.route_impl not in ROUTE_IMPLS:
-            raise bad("route_impl", f"{self.route_impl!r} is not one of {', '.join(ROUTE_IMPLS)}")
-        if not 0 <= self.route_topk <= self.num_pairs:
-            raise bad("route_topk", f"must be in [0, {self.num_pairs}] (0 = exact)")
+    def check(self, source: Path | str | None = None) -> None:
+        """Rules between fields (each field's own bounds are in its declaration)."""
+        if not self.route_topk <= self.num_pairs:
+            raise BenchError(f"must be in [0, {self.num_pairs}] (0 = exact)", source, "modp.route_topk")
         if self.route_impl == "naive" and self.route_topk != 0:
-            raise bad("route_impl", "naive applies to the exact mixture only (route_topk: 0)")
+            raise BenchError("naive applies to the exact mixture only (route_topk: 0)", source, "modp.route_impl")
         if not (self.policy_prototypes or self.agent_env_prototypes):
-            raise bad("policy_prototypes", "at least one of policy_prototypes / agent_env_prototypes must be true")
+            raise BenchError(
+                "at least one of policy_prototypes / agent_env_prototypes must be true",
+                source,
+                "modp.policy_prototypes",
+            )
 
     @property
     def num_pairs(self) -> int:
@@ -122,33 +99,6 @@ class MoDPConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
-
-
-def _coerce(raw: Any, typ: Any, source: str | None, field: str) -> Any:
-    """Accept YAML values and ``--set`` strings: ``"4"`` for an int, ``"true"`` for a bool."""
-    name = typ if isinstance(typ, str) else typ.__name__
-    try:
-        if name == "bool":
-            if isinstance(raw, bool):
-                return raw
-            if isinstance(raw, str) and raw.lower() in ("true", "false", "yes", "no", "1", "0"):
-                return raw.lower() in ("true", "yes", "1")
-            raise ValueError
-        if name == "int":
-            if isinstance(raw, bool) or (isinstance(raw, float) and not raw.is_integer()):
-                raise ValueError
-            return int(raw)
-        if name == "float":
-            if isinstance(raw, bool):
-                raise ValueError
-            return float(raw)
-        if name == "str":
-            if not isinstance(raw, str):
-                raise ValueError
-            return raw
-    except (TypeError, ValueError):
-        pass
-    raise BenchError(f"{raw!r} is not a valid {name}", source, field)
 
 
 class MoDPPolicy(nn.Module):
@@ -203,6 +153,11 @@ class MoDPPolicy(nn.Module):
             self.register_buffer("proto_prev_agent", self.aepd.P_agent.detach().clone())
             self.register_buffer("proto_prev_env", self.aepd.P_env.detach().clone())
         self.prepare_log: dict[str, float] = {}
+        # Routing mode (docs/method.md, "The mechanism check"): None = learned; set only by evaluation_variants().
+        self._route_mode: str | None = None
+        self._wrong_cache: dict[str, torch.Tensor] = {}  # cell -> fixed pair weights [P], per context entry
+        self.wrong_pair_of: dict[str, str] = {}  # cell "a4:e5" -> the training cell whose weights it got
+        self.wrong_pair_tv: dict[str, float] = {}  # cell -> total variation between its weights and those
 
     @classmethod
     def from_base(
@@ -220,6 +175,11 @@ class MoDPPolicy(nn.Module):
         if not isinstance(cfg, MoDPConfig):
             cfg = MoDPConfig.from_dict(cfg, source)
         return cls(copy.deepcopy(base), cfg)
+
+    @property
+    def trunk(self) -> nn.Module:
+        """π_base's trunk, which the masks act on (``--freeze-trunk`` fixes its weights; Eq. 12 still runs)."""
+        return self.base.trunk
 
     # -- masks (Eq. 8) --------------------------------------------------------------------------------------------
     def _weight(self, block: int, name: str) -> torch.Tensor:
@@ -243,7 +203,7 @@ class MoDPPolicy(nn.Module):
         In training the gradient reaching each masked weight tensor is ``∂L/∂(M⊙W)``; ``∂L/∂M = W ⊙ ∂L/∂(M⊙W)``,
         so accumulating it (signed, over the update window) is all Eq. 12 needs.
         """
-        track = self.training and torch.is_grad_enabled()
+        track = self._tracking()
         out: list[list[torch.Tensor]] = [[None, None] for _ in self.base.trunk.blocks]  # type: ignore[list-item]
         for key, i, name in self._matrices:
             m = self.masks(key) if used is None else self.masks(key)[used]
@@ -304,6 +264,89 @@ class MoDPPolicy(nn.Module):
         wp = self._routing(enc).view(-1, k, k)
         return wp.sum(-1), wp.sum(-2)
 
+    # -- the mechanism check: routing variants (docs/method.md, "The mechanism check") --------------------------
+    def evaluation_variants(self) -> dict[str, contextlib.AbstractContextManager]:
+        """The routings a run is evaluated under besides the learned one, as context managers.
+
+        ``"uniform"``: the exact mixture over all P pairs with weights 1/P for every sample (``route_topk``
+        ignored). ``"wrong_pair"``: every sample of a cell (agent, env) gets the pair weights of another training
+        cell's mean embedding, ``wp(x̄_c')`` (:meth:`_wrong_pair_weights`), then ``route_topk`` as usual.
+        ``forward``, ``act`` and ``compute_loss`` follow the variant inside the ``with``; leaving restores the
+        learned routing. A variant changes no parameter or buffer: inside it nothing is tracked (no Eq. 12 window,
+        no routing mass, no cell means), even in training mode with gradients on. Each manager can be entered
+        again (and nested). ``{}`` without policy prototypes (there is no routing over them to vary).
+        """
+        if not self.cfg.policy_prototypes:
+            return {}
+        return {mode: _RoutingVariant(self, mode) for mode in ROUTE_VARIANTS}
+
+    def variant_info(self) -> dict:
+        """JSON-able record of the variants used so far: ``wrong_pair_of`` (cell ``"agent:env"`` -> the training
+        cell whose mean embedding routed it) and ``wrong_pair_tv`` (cell -> total variation between the cell's
+        own routing weights and the ones it got)."""
+        return {
+            "wrong_pair_of": dict(sorted(self.wrong_pair_of.items())),
+            "wrong_pair_tv": {k: round(v, 6) for k, v in sorted(self.wrong_pair_tv.items())},
+        }
+
+    def _tracking(self) -> bool:
+        """Whether this computation feeds Eq. 12's window, the routing mass and the cell means (training, under
+        the learned routing)."""
+        return self.training and torch.is_grad_enabled() and self._route_mode is None
+
+    def _route(
+        self, enc: dict[str, torch.Tensor], segments: list[tuple[int, int, str, str]], tokens: torch.Tensor | None
+    ) -> torch.Tensor:
+        """The mixture weights over pairs ``[N, P]`` under the current routing mode (learned: :meth:`_routing`).
+
+        ``tokens`` (the stem tokens of the rows) are read only by ``wrong_pair``, for each cell's batch mean.
+        """
+        mode = self._route_mode
+        if mode is None:
+            return self._routing(enc)
+        n, p = segments[-1][1], self.cfg.num_pairs
+        if mode == "uniform":
+            return enc["z_a"].new_full((n, p), 1.0 / p)
+        if mode == "wrong_pair":
+            assert tokens is not None
+            x = self.embedding(tokens)
+            return torch.cat([self._wrong_pair_weights(x[s:e], a, v).expand(e - s, p) for s, e, a, v in segments])
+        raise ValueError(f"unknown routing mode {mode!r} (one of {', '.join(ROUTE_VARIANTS)})")
+
+    def _training_cells(self) -> list[tuple[str, str]]:
+        """The cells training saw (``cell_x_count > 0``), sorted by (agent, env)."""
+        seen = (self.cell_x_count > 0).nonzero().tolist()
+        return sorted((self.agents[a], self.envs[e]) for a, e in seen)
+
+    def _wrong_pair_weights(self, x: torch.Tensor, agent: str, env: str) -> torch.Tensor:
+        """The fixed pair weights ``[P]`` of cell (agent, env) under ``wrong_pair``; ``x``: its rows' embeddings.
+
+        Candidates: the training cells other than (agent, env) that share neither its agent nor its env, or, if
+        there are none, every other training cell. Of those, the cell c' whose ``wp(x̄_c')`` (its running mean
+        embedding through the AEPD encoder and :meth:`_routing`, as any sample) is farthest in total variation from
+        the weights of this batch's mean embedding (ties: the first in sorted order). Chosen at the cell's first
+        batch in a ``with`` and kept for the rest of it, so that one evaluation uses one c' throughout.
+        """
+        key = f"{agent}:{env}"
+        if key not in self._wrong_cache:
+            others = [c for c in self._training_cells() if c != (agent, env)]
+            if not others:
+                raise BenchError(f"wrong_pair routing of {key} needs another training cell (has prepare() run?)")
+            disjoint = [c for c in others if c[0] != agent and c[1] != env]
+            cands = disjoint or others
+            own = self._routing(self.aepd.encode(x.mean(0, keepdim=True)))[0]
+            means = torch.stack([self.cell_x_mean[self.agent_index[a], self.env_index[e]] for a, e in cands])
+            wps = self._routing(self.aepd.encode(means.to(x.dtype)))  # [C, P]
+            tv = (0.5 * (wps - own).abs().sum(-1)).tolist()
+            best = 0
+            for i, d in enumerate(tv):
+                if d > tv[best]:
+                    best = i
+            self._wrong_cache[key] = wps[best].detach()
+            self.wrong_pair_of[key] = f"{cands[best][0]}:{cands[best][1]}"
+            self.wrong_pair_tv[key] = float(tv[best])
+        return self._wrong_cache[key]
+
     def _aepd_losses(
         self, x: torch.Tensor, enc: dict[str, torch.Tensor], segments: list[tuple[int, int, str, str]]
     ) -> tuple[torch.Tensor, dict[str, float]]:
@@ -354,9 +397,9 @@ class MoDPPolicy(nn.Module):
             cond = self.cond(torch.cat([enc["zt_a"], enc["zt_e"]], dim=-1))
             pooled = base.trunk(tokens + cond.unsqueeze(-2))
             return [base.head(pooled[s:e], a) for s, e, a, _ in segments], logs
-        wp = self._routing(enc)
-        track = self.training and torch.is_grad_enabled()
-        if cfg.route_topk == 0:
+        wp = self._route(enc, segments, tokens)
+        track = self._tracking()
+        if cfg.route_topk == 0 or self._route_mode == "uniform":
             pooled = R.trunk_exact(base.trunk, tokens, self._ffn_weights(None))  # [N, P, d]
             weights = wp
             if track:
@@ -385,13 +428,14 @@ class MoDPPolicy(nn.Module):
         return self._naive(agent_obs, env_obs, agent, env, enc)
 
     def _naive(self, agent_obs, env_obs, agent: str, env: str, enc: dict[str, torch.Tensor]) -> torch.Tensor:
-        wp = self._routing(enc)
+        tokens = self._tokens(agent_obs, env_obs, agent, env) if self._route_mode == "wrong_pair" else None
+        wp = self._route(enc, [(0, int(agent_obs.shape[0]), agent, env)], tokens)
         out = 0.0
         for p in range(self.cfg.num_pairs):
             pair = torch.tensor([p], device=wp.device)
             weights = [(w1[0], w2[0]) for w1, w2 in self._ffn_weights(pair)]
             out = out + wp[:, p, None, None] * self.base(agent_obs, env_obs, agent, env, ffn_weights=weights)
-        if self.training and torch.is_grad_enabled():
+        if self._tracking():
             self.gacc_mass += wp.detach().sum(0)
         return out
 
@@ -447,7 +491,7 @@ class MoDPPolicy(nn.Module):
         """Alg. 1 lines 6-13: ``L = L_P (Eq. 11, mean over cells) + λ_AEPD · L_AEPD (Eq. 7)``."""
         cfg = self.cfg
         tokens, x, segments = self._encode_batches(batches)
-        if self.training and torch.is_grad_enabled():
+        if self._tracking():
             self._update_cell_means(x, segments)
         enc = self.aepd.encode(x)
         if cfg.route_impl == "naive" and cfg.policy_prototypes:
@@ -479,6 +523,7 @@ class MoDPPolicy(nn.Module):
 
     def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):  # type: ignore[override]
         self._keep = None
+        self._wrong_cache = {}
         return super().load_state_dict(state_dict, strict=strict, assign=assign)
 
     # -- hooks ------------------------------------------------------------------------------------------------
@@ -516,6 +561,10 @@ class MoDPPolicy(nn.Module):
                 if step == 0:
                     log["warmup_aepd_loss_first"] = logs["aepd_loss"]
             log["warmup_aepd_loss_last"] = logs["aepd_loss"]
+            if cfg.proto_momentum > 0 and cfg.agent_env_prototypes:  # the momentum starts from the warmed-up P
+                with torch.no_grad():
+                    self.proto_prev_agent.copy_(self.aepd.P_agent)
+                    self.proto_prev_env.copy_(self.aepd.P_env)
         if cfg.policy_prototypes:
             grads = {key: None for key, _, _ in self._matrices}
             for _ in range(cfg.sensitivity_batches):
@@ -692,6 +741,25 @@ class MoDPPolicy(nn.Module):
         return out
 
 
+class _RoutingVariant(contextlib.AbstractContextManager):
+    """Inside the ``with``, ``policy`` routes by ``mode`` (:meth:`MoDPPolicy.evaluation_variants`); leaving restores
+    the mode (and the wrong-pair choices) that held before. Reusable and nestable."""
+
+    def __init__(self, policy: MoDPPolicy, mode: str) -> None:
+        self.policy, self.mode = policy, mode
+        self._saved: list[tuple[str | None, dict[str, torch.Tensor]]] = []
+
+    def __enter__(self) -> MoDPPolicy:
+        p = self.policy
+        self._saved.append((p._route_mode, p._wrong_cache))
+        p._route_mode, p._wrong_cache = self.mode, {}
+        return p
+
+    def __exit__(self, *exc: object) -> None:
+        p = self.policy
+        p._route_mode, p._wrong_cache = self._saved.pop()
+
+
 def _slice(enc: dict[str, torch.Tensor], s: int, e: int) -> dict[str, torch.Tensor]:
     return {k: v[s:e] for k, v in enc.items()}
 
@@ -704,3 +772,14 @@ def _batch_source(
 
     while True:
         yield to_device(dataset.sample(batch_size, generator), device)
+
+
+def _modp_from_base(base: nn.Module, cfg: Any, file: Path | str) -> MoDPPolicy:
+    """MoDP on π_base ``base`` (a finished ``hpt`` run) with the run's ``modp:`` section."""
+    return MoDPPolicy.from_base(base, cfg.section("modp"), source=str(file))
+
+
+register_spec(
+    PolicySpec("modp", None, base_policy="hpt", from_base=_modp_from_base, sections={"modp": MoDPConfig}),
+    __name__,
+)
