@@ -108,7 +108,7 @@ def test_variants_registered_with_yaml_limits(grid):
 
 
 def test_variants_differ_materially(grid):
-    """Issue 2: >= 3 joints narrowed >= 20 % between the widest and the narrowest Fetch variant."""
+    """The Fetch variants differ: >= 3 joints narrowed >= 20 % between the widest and the narrowest variant."""
     from modp_bench.grid.agents import stock_joint_limits
 
     fetch = [a for a in grid.agents.values() if a.base_uid == "fetch"]

@@ -1,6 +1,6 @@
 """``modp-bench bench routing``: does MoDP's default top-k routing match the exact mixture (Eq. 10)?
 
-Issue 5's third bar: on one group, the success of the default top-k routing (``route_topk: 2``, the k heaviest
+The bar it checks: on one group, the success of the default top-k routing (``route_topk: 2``, the k heaviest
 of the K_α·K_ε pairs per sample, weights renormalised) lies within the 95% interval of the exact mixture's
 (``route_topk: 0``, all pairs). Training with exact routing costs ~28× an HPT step (results/bench_modp.md), so
 the bar is measured at *evaluation* time: one trained MoDP run folder, its checkpoint loaded once, evaluated
@@ -71,11 +71,11 @@ def load_modp_run(run_dir: Path, device: torch.device | str = "cpu") -> dict[str
     Returns ``{"policy", "normalizers", "config", "metrics", "modp", "checkpoint_sha256"}``; every problem is a
     one-line :class:`BenchError` naming the file and field.
     """
+    from ..checkpoint import CHECKPOINT, CHECKPOINT_FORMAT, load_checkpoint
     from ..data.normalize import Normalizers
     from ..models.modp import MoDPConfig, MoDPPolicy
     from ..policies import build_policy_model
     from ..run_folder import CONFIG, METRICS
-    from ..train import CHECKPOINT, CHECKPOINT_FORMAT, load_checkpoint
 
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
@@ -446,7 +446,7 @@ def _markdown(r: dict[str, Any]) -> str:
     lines = [
         "# Top-k vs exact routing at evaluation time (`modp-bench bench routing`)",
         "",
-        f"Issue 5, bar 3: on one group the default top-k routing matches exact routing's success within the 95% "
+        f"The bar: on one group the default top-k routing matches exact routing's success within the 95% "
         f"interval. Group **{run['protocol']}/{run['group']}**, one trained MoDP run: `{run['dir']}` (method "
         f"`{run['method']}`, seed {run['seed']}, profile {run['profile']}, {run['train_steps']} training steps, "
         f"trained at commit `{run['commit']}`; checkpoint sha256 `{run['checkpoint_sha256'][:16]}…`; grid "
