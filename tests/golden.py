@@ -15,17 +15,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from helpers import TINY_TRAIN, collect_tiny, make_tiny, run_args, run_cli, stable  # noqa: E402
+from helpers import MODP_TINY, TINY_TRAIN, collect_tiny, make_tiny, run_args, run_cli, stable  # noqa: E402
 
 GOLDEN = Path(__file__).parent / "data" / "golden_metrics.json"
 METHODS = ("hpt", "mlp", "modp")
-#: MoDP at the tiny budget: a short AEPD warm-up, masks from one batch, Eq. 12 every two steps.
-MODP_TINY = [
-    "--set", "modp.aepd_warmup_steps=2",
-    "--set", "modp.sensitivity_batches=1",
-    "--set", "modp.prepare_batch_size=12",
-    "--set", "modp.mask_update_every=2",
-]  # fmt: skip
 TINY_EVAL = ["--set", "eval.parallel_envs=2"]
 
 

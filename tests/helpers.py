@@ -10,6 +10,14 @@ from pathlib import Path
 
 from modp_bench.train import DIE_ENV
 
+#: MoDP at the tiny budget: a short AEPD warm-up, masks from one batch, Eq. 12 every two steps.
+MODP_TINY = [
+    "--set", "modp.aepd_warmup_steps=2",
+    "--set", "modp.sensitivity_batches=1",
+    "--set", "modp.prepare_batch_size=12",
+    "--set", "modp.mask_update_every=2",
+]  # fmt: skip
+
 #: ``modp-bench run`` options for a tiny run: six optimiser steps (checkpoints at steps 3 and 6) on small batches,
 #: one validation episode per cell, two evaluation episodes.
 TINY_TRAIN = [
@@ -82,3 +90,10 @@ def make_tiny(tmp_path: Path) -> dict[str, Path]:
     (tmp_path / "splits" / "canonical").mkdir(parents=True)
     (tmp_path / "splits" / "canonical" / "cross-domain.yaml").write_text(yaml.safe_dump(split))
     return {"grid": grid_path, "splits": tmp_path / "splits", "demos": tmp_path / "demos", "out": tmp_path / "runs"}
+
+
+def Ep(agent_obs, env_obs, actions, seed: int = 0, success: bool = True):  # noqa: N802 - reads as the record it builds
+    """A demonstration (:class:`modp_bench.data.store.Episode`) built by hand, successful by default."""
+    from modp_bench.data.store import Episode
+
+    return Episode(agent_obs=agent_obs, env_obs=env_obs, actions=actions, seed=seed, success=success)

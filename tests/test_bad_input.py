@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
-from helpers import TINY_TRAIN, collect_tiny, run_args, run_cli
+from helpers import TINY_TRAIN, Ep, collect_tiny, run_args, run_cli
 from typer.testing import CliRunner
 
 from modp_bench.cli import app
@@ -651,20 +651,11 @@ def nan_method(tmp_path: Path, monkeypatch) -> Path:
     return d
 
 
-@dataclass
-class _Ep:  # the documented Episode (docs/architecture.md, "Trajectory store")
-    agent_obs: np.ndarray
-    env_obs: np.ndarray
-    actions: np.ndarray
-    seed: int
-    success: bool = True
-
-
-def _episodes() -> dict[tuple[str, str], list[_Ep]]:
+def _episodes() -> dict[tuple[str, str], list]:
     rng = np.random.default_rng(0)
     return {
         cell: [
-            _Ep(rng.normal(size=(8, 5)), rng.normal(size=(8, 4)), np.tanh(rng.normal(size=(8, 3))), s) for s in range(3)
+            Ep(rng.normal(size=(8, 5)), rng.normal(size=(8, 4)), np.tanh(rng.normal(size=(8, 3))), s) for s in range(3)
         ]
         for cell in (("a4", "e4"), ("a5", "e4"))
     }

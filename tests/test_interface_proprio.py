@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from helpers import TINY_TRAIN, collect_tiny, run_args, run_cli
+from helpers import MODP_TINY, TINY_TRAIN, Ep, collect_tiny, run_args, run_cli
 
 from modp_bench.data.normalize import Normalizers, ZScore
 from modp_bench.interface import EE_HEAD, PROPRIO_JOINTS, QPOS_JOINTS, TOOL_DIM, get_interface
@@ -20,13 +20,6 @@ from modp_bench.interface import EE_HEAD, PROPRIO_JOINTS, QPOS_JOINTS, TOOL_DIM,
 DIMS = {"a1": 20, "a2": 20, "a3": 20, "a4": 13, "a5": 14}
 FAMILY_OF = {"a1": "fetch", "a2": "fetch", "a3": "fetch", "a4": "xarm6", "a5": "panda"}
 PROPRIO = ["--set", "interface=proprio"]
-#: MoDP at the tiny budget: a short AEPD warm-up, masks from one batch, Eq. 12 every two steps.
-MODP_TINY = [
-    "--set", "modp.aepd_warmup_steps=2",
-    "--set", "modp.sensitivity_batches=1",
-    "--set", "modp.prepare_batch_size=12",
-    "--set", "modp.mask_update_every=2",
-]  # fmt: skip
 
 
 def fetch_qpos(t: int = 3) -> np.ndarray:
@@ -115,14 +108,6 @@ def test_env_part_heads_and_actions_are_shared_s(grid, agent: str, env: str) -> 
 
 
 def test_stems_and_agent_normalisers_are_keyed_by_embodiment(grid) -> None:
-    from dataclasses import dataclass
-
-    @dataclass
-    class Ep:
-        agent_obs: np.ndarray
-        env_obs: np.ndarray
-        actions: np.ndarray
-
     iface = get_interface("proprio", grid)
     agents, envs = sorted(grid.agents), sorted(grid.envs)
     dims = {a: 12 if FAMILY_OF[a] == "fetch" else 7 for a in agents}

@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import io
-from dataclasses import dataclass
 
 import numpy as np
 import pytest
 import torch
-from helpers import TINY_TRAIN, collect_tiny, run_args, run_cli, stable
+from helpers import TINY_TRAIN, Ep, collect_tiny, run_args, run_cli, stable
 
 from modp_bench.data.dataset import ChunkDataset
 from modp_bench.diagnostics import nmi, prototype_diagnostics, purity, write_heatmap
@@ -26,15 +25,6 @@ TINY = ModelConfig(
     d_model=16, n_blocks=2, n_heads=2, n_latents=2, n_input_tokens=2, stem_hidden=16, head_hidden=16, horizon=3
 )
 SMALL = {"num_prototypes": 3, "proto_dim": 8, "encoder_hidden": 16, "aepd_warmup_steps": 5, "prepare_batch_size": 12}
-
-
-@dataclass
-class Ep:
-    agent_obs: np.ndarray
-    env_obs: np.ndarray
-    actions: np.ndarray
-    seed: int
-    success: bool = True
 
 
 def dataset(seed: int = 0) -> ChunkDataset:

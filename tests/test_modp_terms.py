@@ -7,11 +7,11 @@ from __future__ import annotations
 
 import copy
 import math
-from dataclasses import dataclass
 
 import numpy as np
 import pytest
 import torch
+from helpers import Ep
 
 from modp_bench.data.dataset import ChunkDataset
 from modp_bench.models.hpt import HPTPolicy, ModelConfig
@@ -33,15 +33,6 @@ SMALL = {
     "prepare_batch_size": 6,
     "sensitivity_batches": 1,
 }
-
-
-@dataclass
-class Ep:
-    agent_obs: np.ndarray
-    env_obs: np.ndarray
-    actions: np.ndarray
-    seed: int
-    success: bool = True
 
 
 def dataset() -> ChunkDataset:
