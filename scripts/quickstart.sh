@@ -2,7 +2,7 @@
 # The small default job: check the installation and the 25-cell grid, write the splits, collect demonstrations,
 # train the MLP baseline on the cross-agent group (robots evaluated on envs they never did, each seen with other
 # robots), and evaluate it on the held-out cells beside its oracle (trained on those cells too) and the scripted
-# experts. 5.1 CPU-minutes, 7 min 12 s wall beside a two-worker sweep (README.md, "Quick start").
+# experts (its measured cost: results/README.md, "quickstart/").
 # Everything goes under results/quickstart/ and data/quickstart/.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
