@@ -207,7 +207,8 @@ def test_tiny_collect_run_report_on_two_tasks(tmp_path):
         assert cell["successes"] == hpt["cells"][t]["successes_once"] and cell["episodes"] == 1
         assert cell["paper"] == mt.paper_value(t, "hpt", "scratch")
         assert cell["low"] <= cell["rate"] <= cell["high"]
-    assert (out / "leaderboard.csv").read_text().startswith("task,paper_task,method,mode")
+    csv_lines = (out / "leaderboard.csv").read_text().splitlines()  # "# " provenance lines, then the header
+    assert [x for x in csv_lines if not x.startswith("# ")][0].startswith("task,paper_task,method,mode")
     for png in ("loss_curves.png", "table1_success.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

@@ -30,6 +30,10 @@ class Table:
     rows: list[list[str]]
     notes: list[str] = field(default_factory=list)
     left: int = 1  # how many leading columns are text (left-aligned); the rest are numbers
+    align: str = ""  # or one letter per column, "l" (text) or "r" (numbers), where text columns are not leading
+
+    def is_left(self, i: int) -> bool:
+        return self.align[i] == "l" if self.align else i < self.left
 
 
 def format_estimate(est: Estimate | None, digits: int = 2) -> str:
@@ -42,14 +46,14 @@ def format_estimate(est: Estimate | None, digits: int = 2) -> str:
 
 
 def table_markdown(table: Table) -> str:
-    """A GitHub-flavoured Markdown table with its title (bold) and notes (a bullet list)."""
+    """A GitHub-flavoured Markdown table with its title (bold; none if empty) and notes (a bullet list)."""
 
     def esc(text: str) -> str:
         return str(text).replace("|", "\\|").replace("\n", " ")
 
-    lines = [f"**{table.title}**", ""]
+    lines = [f"**{table.title}**", ""] if table.title else []
     lines.append("| " + " | ".join(esc(c) for c in table.columns) + " |")
-    lines.append("|" + "|".join(":---" if i < table.left else "---:" for i in range(len(table.columns))) + "|")
+    lines.append("|" + "|".join(":---" if table.is_left(i) else "---:" for i in range(len(table.columns))) + "|")
     for row in table.rows:
         lines.append("| " + " | ".join(esc(c) for c in row) + " |")
     if table.notes:
@@ -64,9 +68,10 @@ def table_rich(table: Table) -> Any:
     from rich.text import Text
 
     caption = Text("\n".join(table.notes)) if table.notes else None
-    out = RichTable(title=Text(table.title, style="bold"), caption=caption, caption_justify="left")
+    title = Text(table.title, style="bold") if table.title else None
+    out = RichTable(title=title, caption=caption, caption_justify="left")
     for i, col in enumerate(table.columns):
-        out.add_column(Text(col), justify="left" if i < table.left else "right", overflow="fold")
+        out.add_column(Text(col), justify="left" if table.is_left(i) else "right", overflow="fold")
     for row in table.rows:
         out.add_row(*[Text(str(c)) for c in row])
     return out
@@ -114,11 +119,7 @@ def bar_chart_png(
     Rendered with matplotlib's Agg canvas (no pyplot state); the provenance goes both into the image (a small
     footer) and into the PNG text chunks (``Description``, ``Source``).
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(max(6.0, 1.1 * len(categories) * max(1, len(series)) ** 0.5 + 2), 4.2))
-    FigureCanvasAgg(fig)
+    fig = new_figure((max(6.0, 1.1 * len(categories) * max(1, len(series)) ** 0.5 + 2), 4.2))
     ax = fig.add_subplot(1, 1, 1)
     x = np.arange(len(categories))
     n = max(1, len(series))
@@ -138,9 +139,24 @@ def bar_chart_png(
         ax.legend(fontsize=8, loc="upper right")
     fig.text(0.01, 0.01, f"{prov['command']} @ {prov['commit']}", fontsize=6, color="gray")
     fig.tight_layout(rect=(0, 0.03, 1, 1))
+    return figure_png(fig, title, prov, dpi=110)
+
+
+def new_figure(figsize: tuple[float, float]) -> Any:
+    """A matplotlib Figure on the Agg canvas, outside pyplot's state (no backend switch, nothing to close)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def figure_png(fig: Any, title: str, prov: Mapping[str, Any], dpi: int) -> bytes:
+    """``fig`` as PNG bytes with the provenance in its text chunks (``Title``, ``Description``, ``Source``)."""
     buf = io.BytesIO()
     meta = {"Title": title, "Description": "\n".join(provenance_lines(prov)), "Source": str(prov["commit"])}
-    fig.savefig(buf, format="png", dpi=110, metadata=meta)
+    fig.savefig(buf, format="png", dpi=dpi, metadata=meta)
     return buf.getvalue()
 
 

@@ -15,11 +15,14 @@ from ..run_folder import FAILED, METRICS
 DEFAULT_RUNS = Path("results/runs")
 DEFAULT_OUT = Path("results")
 _SEED_DIR = re.compile(r"seed(\d+)$")
+#: Per suite, the folders above ``seed<k>`` in a runs folder; each is named after the metrics.json field it holds.
+LAYOUTS = {"grid": ("protocol", "group", "method"), "metaworld": ("mode", "method")}
 
 
 @dataclass
 class RunRecord:
-    """One run folder ``<root>/<protocol>/<group>/<method>/seed<k>/``."""
+    """One run folder ``<root>/<protocol>/<group>/<method>/seed<k>/`` (MetaWorld: ``<root>/<mode>/<method>/seed<k>/``,
+    protocol and group empty)."""
 
     path: Path
     protocol: str
@@ -37,6 +40,10 @@ class RunRecord:
     timing: dict[str, float] = field(default_factory=dict)
     demos: dict[str, str] = field(default_factory=dict)  # cell -> demonstrations fingerprint (provenance.demos)
     mechanism: dict[str, Any] = field(default_factory=dict)  # metrics.json "mechanism" (MoDP's routing check)
+    suite: str = "grid"
+    mode: str = ""  # MetaWorld: scratch | finetune
+    unreadable: bool = False  # metrics.json is there but is not JSON (``reason`` says why)
+    metrics: dict[str, Any] = field(default_factory=dict, repr=False)  # a finished run's whole metrics.json
 
     @property
     def metrics_path(self) -> Path:
@@ -63,10 +70,13 @@ def _field(d: Mapping[str, Any], key: str, typ: type | tuple[type, ...], file: P
     return v
 
 
-def load_run(path: Path, protocol: str, group: str, method: str, seed: int) -> RunRecord:
-    """Read and validate one run folder. Unfinished runs come back with ``complete=False`` and a reason;
-    a finished run whose metrics.json contradicts the schema or its folder raises a BenchError."""
-    rec = RunRecord(path, protocol, group, method, seed, complete=False)
+def load_run(path: Path, folder: Mapping[str, str | int], suite: str = "grid") -> RunRecord:
+    """Read and validate one run folder; ``folder`` is what its path says (the :data:`LAYOUTS` fields and
+    ``seed``). Unfinished runs come back with ``complete=False`` and a reason; a finished run whose metrics.json
+    contradicts the schema or its folder raises a BenchError."""
+    name = {k: str(v) for k, v in folder.items()}
+    rec = RunRecord(path, name.get("protocol", ""), name.get("group", ""), name["method"], int(folder["seed"]), False)
+    rec.suite, rec.mode = suite, name.get("mode", "")
     mpath = rec.metrics_path
     if not mpath.is_file():
         rec.reason = _failed_reason(path) or "no metrics.json (running, killed or failed; see run.log in the folder)"
@@ -79,21 +89,23 @@ def load_run(path: Path, protocol: str, group: str, method: str, seed: int) -> R
         ) from None
     except (OSError, json.JSONDecodeError, RecursionError) as exc:
         rec.reason = f"metrics.json unreadable ({exc.__class__.__name__}: {exc})"
+        rec.unreadable = True
         return rec
     if not isinstance(m, dict):
         raise BenchError("expected a JSON object", mpath)
     if m.get("complete") is not True:
         rec.reason = f"complete: {json.dumps(m.get('complete'))}"
         return rec
-    suite = m.get("suite", "grid")
-    if suite != "grid":
-        raise BenchError(f"a {suite!r} run in a grid runs folder (use --suite {suite})", mpath, "suite")
-    for key, expected in (("protocol", protocol), ("group", group), ("method", method), ("seed", seed)):
+    found = m.get("suite", "grid")
+    if found != suite:
+        raise BenchError(f"a {found!r} run in a {suite} runs folder (use --suite {found})", mpath, "suite")
+    for key, expected in folder.items():
         got = _field(m, key, int if key == "seed" else str, mpath)
         if got != expected:
             raise BenchError(f"{got!r} does not match the run folder ({expected!r})", mpath, key)
-    rec.grid_hash = _field(m, "grid_hash", str, mpath)
-    rec.split_hash = _field(m, "split_hash", str, mpath)
+    if suite == "grid":  # pooled only within one grid and split (docs/report.md)
+        rec.grid_hash = _field(m, "grid_hash", str, mpath)
+        rec.split_hash = _field(m, "split_hash", str, mpath)
     rec.profile = str(m.get("profile", ""))
     prov = m.get("provenance") if isinstance(m.get("provenance"), dict) else {}
     rec.code_version = str(prov.get("commit", "unknown"))
@@ -125,6 +137,7 @@ def load_run(path: Path, protocol: str, group: str, method: str, seed: int) -> R
     rec.mechanism = mech if isinstance(mech, dict) else {}
     timing = m.get("timing") if isinstance(m.get("timing"), dict) else {}
     rec.timing = {k: float(v) for k, v in timing.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+    rec.metrics = m
     rec.complete = True
     return rec
 
@@ -140,16 +153,17 @@ def _failed_reason(run_dir: Path) -> str | None:
     return f"failed at step {rec.get('step', '?')}: {rec.get('reason', 'see failed.json')} (see {FAILED})"
 
 
-def discover_runs(root: Path) -> list[RunRecord]:
-    """Every ``<protocol>/<group>/<method>/seed<k>`` folder under ``root``, sorted."""
+def discover_runs(root: Path, suite: str = "grid") -> list[RunRecord]:
+    """Every run folder under ``root`` in the suite's layout (grid: ``<protocol>/<group>/<method>/seed<k>``;
+    :data:`LAYOUTS`), sorted."""
+    levels = LAYOUTS[suite]
     out = []
-    for path in sorted(root.glob("*/*/*/seed*")):
+    for path in sorted(root.glob("*/" * len(levels) + "seed*")):
         match = _SEED_DIR.fullmatch(path.name)
         if not path.is_dir() or not match:
             continue
-        method_dir = path.parent
-        group_dir = method_dir.parent
-        out.append(load_run(path, group_dir.parent.name, group_dir.name, method_dir.name, int(match.group(1))))
+        names = [p.name for p in reversed(path.parents[: len(levels)])]
+        out.append(load_run(path, {**dict(zip(levels, names, strict=True)), "seed": int(match.group(1))}, suite))
     return out
 
 
