@@ -100,3 +100,24 @@ def seed_bootstrap_mean(
     alpha = 1.0 - confidence
     low, high = np.quantile(stat, [alpha / 2, 1 - alpha / 2])
     return Estimate(point, float(low), float(high), f"seed bootstrap {confidence:.0%} ({resamples} resamples)")
+
+
+def run_bootstrap_mean(
+    values: Sequence[float],
+    resamples: int = BOOTSTRAP_RESAMPLES,
+    seed: int = BOOTSTRAP_SEED,
+    confidence: float = CONFIDENCE,
+) -> Estimate:
+    """The mean of one value per run (a run's held-out average, or a paired difference of two methods' runs) with
+    a percentile interval from resampling the runs with replacement; ``None`` with fewer than two runs."""
+    x = np.asarray(values, dtype=np.float64)
+    if x.ndim != 1 or x.size == 0:
+        raise ValueError(f"expected a non-empty list of values, got shape {x.shape}")
+    point = float(x.mean())
+    if x.size < 2:
+        return Estimate(point, None, None, "none (one run)")
+    rng = np.random.default_rng(seed)
+    stat = x[rng.integers(0, x.size, size=(resamples, x.size))].mean(axis=1)
+    alpha = 1.0 - confidence
+    low, high = np.quantile(stat, [alpha / 2, 1 - alpha / 2])
+    return Estimate(point, float(low), float(high), f"run bootstrap {confidence:.0%} ({resamples} resamples)")

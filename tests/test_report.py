@@ -406,3 +406,42 @@ def test_the_pooled_runs_demonstrations_are_compared_per_cell(tmp_path: Path):
     with pytest.raises(BenchError) as err:
         run_report(root, tmp_path / "bad")
     assert err.value.field == "provenance.demos" and not (tmp_path / "bad").exists()
+
+
+def test_split_draws_are_pooled_with_paired_differences(tmp_path: Path):
+    """A runs root holding one folder per split draw: the report pools each method over its (draw, seed) runs
+    and pairs MoDP with HPT on the runs both made (docs/report.md, "Split draws")."""
+    root = tmp_path / "runs"
+    avgs = {}  # (draw, method, seed) -> the run's held-out average
+    for d, draw in enumerate(("s0", "s1")):
+        for seed in (0, 1):
+            for method, base in (("hpt", 9), ("modp", 15)):
+                k = base + 3 * d + seed
+                cells = {"a4:e4": (30, k, k), "a5:e5": (30, k - 6, k - 6)}
+                write_run(root / draw, method, seed, cells, split_hash=f"split{d}")
+                avgs[(draw, method, seed)] = np.mean([k / 30, (k - 6) / 30])
+    out = tmp_path / "out"
+    lb, _ = run_report(root, out)
+    pooled = lb.draw_pooled["canonical"]
+    assert pooled["draws"] == {"s0": {"cross-domain": "split0"}, "s1": {"cross-domain": "split1"}}
+    hpt = pooled["groups"]["cross-domain"]["hpt"]
+    want = np.mean([v for (_, m, _), v in avgs.items() if m == "hpt"])
+    assert hpt["estimate"].value == pytest.approx(want) and len(hpt["runs"]) == 4
+    diff = pooled["paired"]["modp - hpt"]["cross-domain"]
+    assert diff["estimate"].value == pytest.approx(6 / 30) and len(diff["pairs"]) == 4
+    assert diff["estimate"].low == pytest.approx(6 / 30) and diff["estimate"].high == pytest.approx(6 / 30)
+    md = (out / "leaderboard.md").read_text()
+    assert "Pooled over split draws — protocol canonical" in md and "Split draws pooled: `s0`, `s1`" in md
+    assert "| modp − hpt | 0.20 [0.20, 0.20] (4) |" in md
+    data = json.loads((out / "leaderboard.json").read_text())
+    assert data["protocols"]["canonical"]["draw_pooled"]["paired"]["modp - hpt"]["cross-domain"]["value"] == (
+        pytest.approx(6 / 30)
+    )
+
+
+def test_run_bootstrap_mean():
+    est = stats.run_bootstrap_mean([0.2, 0.4, 0.6])
+    assert est.value == pytest.approx(0.4) and 0.2 <= est.low < 0.4 < est.high <= 0.6
+    assert stats.run_bootstrap_mean([0.5]).low is None
+    with pytest.raises(ValueError):
+        stats.run_bootstrap_mean([])

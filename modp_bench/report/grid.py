@@ -247,11 +247,47 @@ def mechanism_table(protocol: str, blocks: Sequence[Block]) -> Table | None:
     return Table(f"MoDP's mechanism check — protocol {protocol}", cols, rows, notes, left=3)
 
 
+def _est_n(est: Estimate, n: int) -> str:
+    return f"{format_estimate(est)} ({n})"
+
+
+def draw_tables(protocol: str, pooled: Mapping[str, Any]) -> list[Table | str]:
+    """The runs pooled over split draws: each method's mean held-out average per group over its (draw, seed)
+    runs, and the paired differences MoDP − HPT and MoDP − hpt-equal-steps over the runs both made."""
+    groups = list(pooled["groups"])
+    draws = ", ".join(f"`{d}`" for d in pooled["draws"])
+    items: list[Table | str] = [
+        f"Split draws pooled: {draws}. Each figure: the mean over (draw, training seed) runs of a run's average "
+        "over its held-out cells, with a 95% interval from resampling those runs (n runs in brackets)."
+    ]
+    methods = method_order({m for g in groups for m in pooled["groups"][g]})
+    rows = [
+        [
+            _method_label(m),
+            *[_est_n(x["estimate"], len(x["runs"])) if (x := pooled["groups"][g].get(m)) else MISSING for g in groups],
+        ]  # fmt: skip
+        for m in methods
+    ]
+    cols = ["Method", *[GROUP_TITLES.get(g, g) for g in groups]]
+    items.append(Table(f"Pooled over split draws — protocol {protocol}", cols, rows))
+    if pooled["paired"]:
+        prow = []
+        for name, per_group in pooled["paired"].items():
+            cells = [_est_n(x["estimate"], len(x["pairs"])) if (x := per_group.get(g)) else MISSING for g in groups]
+            prow.append([name.replace(" - ", " − "), *cells])
+        notes = ["Paired over the (draw, seed) runs both methods made; n pairs in brackets."]
+        items.append(Table(f"Paired differences over split draws — protocol {protocol}", ["Difference", *cols[1:]],
+                           prow, notes))  # fmt: skip
+    return items
+
+
 def render_sections(lb: Leaderboard) -> list[tuple[str, list[Table | str]]]:
     """(heading, [tables and text lines]) in document order; shared by the Markdown file and the terminal."""
     sections: list[tuple[str, list[Table | str]]] = []
     for protocol, info in lb.protocols.items():
         items: list[Table | str] = []
+        if protocol in lb.draw_pooled:
+            items += draw_tables(protocol, lb.draw_pooled[protocol])
         for b in info["blocks"]:
             items.append(block_table(b, f"{GROUP_TITLES.get(b.group, b.group)} — protocol {protocol}"))
         if info["ablation"] is not None:
@@ -444,6 +480,20 @@ def _block_json(b: Block) -> dict[str, Any]:
     }
 
 
+def _draws_json(pooled: Mapping[str, Any]) -> dict[str, Any]:
+    return {
+        "draws": pooled["draws"],
+        "groups": {
+            g: {m: {**x["estimate"].as_dict(), "runs": [list(k) for k in x["runs"]]} for m, x in per.items()}
+            for g, per in pooled["groups"].items()
+        },
+        "paired": {
+            name: {g: {**x["estimate"].as_dict(), "pairs": [list(k) for k in x["pairs"]]} for g, x in per.items()}
+            for name, per in pooled["paired"].items()
+        },
+    }
+
+
 def json_payload(lb: Leaderboard) -> dict[str, Any]:
     protocols = {}
     for protocol, info in lb.protocols.items():
@@ -471,6 +521,8 @@ def json_payload(lb: Leaderboard) -> dict[str, Any]:
                 for s in lb.sweeps.get(protocol, [])
             ],
         }
+        if protocol in lb.draw_pooled:
+            protocols[protocol]["draw_pooled"] = _draws_json(lb.draw_pooled[protocol])
     return {
         "suite": "grid",
         "statistics": {

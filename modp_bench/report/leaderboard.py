@@ -15,10 +15,11 @@ from ..seeds import DEFAULT_RUN_SEEDS
 from ..stats import (
     Estimate,
     pooled_rate,
+    run_bootstrap_mean,
     seed_bootstrap_mean,
 )
 from .paper import ABLATIONS, GROUP_ORDER, PRIMARY_METHODS, REFERENCE_METHODS, TABLE3_ROWS
-from .runs import DEFAULT_RUNS, RunRecord, discover_runs, read_sweeps
+from .runs import DEFAULT_RUNS, RunRecord, discover_runs, draw_folders, read_sweeps
 
 
 @dataclass
@@ -167,6 +168,46 @@ class Leaderboard:
     apart: list[Block]
     incomplete: list[dict[str, Any]]
     sweeps: dict[str, list[dict]]
+    #: protocol -> the runs pooled over split draws (:func:`pool_draws`), where the runs root holds several draws
+    draw_pooled: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+
+#: The paired differences the draw-pooled view reports: (method, baseline).
+PAIRED = (("modp", "hpt"), ("modp", "hpt-equal-steps"))
+
+
+def _run_avg(r: RunRecord) -> float:
+    """A run's average success_once over its held-out cells."""
+    return float(np.mean([c["successes_once"] / c["episodes"] for c in r.cells.values()]))
+
+
+def pool_draws(runs: Sequence[RunRecord]) -> dict[str, Any]:
+    """Complete runs of one protocol from several split draws, pooled per group and method: the mean over the
+    (draw, training seed) runs of each run's held-out average with a run-bootstrap interval, and the paired
+    differences of :data:`PAIRED` over the (draw, seed) pairs both methods ran (docs/report.md, "Split draws")."""
+    groups = group_order({r.group for r in runs})
+    out: dict[str, Any] = {"draws": {}, "groups": {}, "paired": {}}
+    for r in runs:
+        out["draws"].setdefault(r.draw, {})[r.group] = r.split_hash
+    for g in groups:
+        gruns = [r for r in runs if r.group == g]
+        by_method: dict[str, dict[tuple[str, int], float]] = {}
+        for r in gruns:
+            by_method.setdefault(r.method, {})[(r.draw, r.seed)] = _run_avg(r)
+        out["groups"][g] = {
+            m: {"estimate": run_bootstrap_mean(list(v.values())), "runs": sorted(v)}
+            for m, v in ((m, by_method[m]) for m in method_order(by_method))
+        }
+        for m, base in PAIRED:
+            if m in by_method and base in by_method:
+                keys = sorted(set(by_method[m]) & set(by_method[base]))
+                if keys:
+                    diffs = [by_method[m][k] - by_method[base][k] for k in keys]
+                    out["paired"].setdefault(f"{m} - {base}", {})[g] = {
+                        "estimate": run_bootstrap_mean(diffs),
+                        "pairs": keys,
+                    }
+    return out
 
 
 def _expected(protocol_runs: Sequence[RunRecord], groups: Sequence[str]) -> dict[tuple[str, str], set[int]]:
@@ -249,7 +290,7 @@ def build_leaderboard(runs_root: Path, splits_dir: Path = Path("splits")) -> Lea
                             "method": r.method,
                             "seed": r.seed,
                             "reason": r.reason,
-                            "command": _run_command(r.method, g, protocol, r.seed, block, runs_root),
+                            "command": _run_command(r.method, g, protocol, r.seed, block, r.path.parents[3]),
                         }
                     )
             # every other complete run of this group is shown apart, one block per provenance key
@@ -282,8 +323,14 @@ def build_leaderboard(runs_root: Path, splits_dir: Path = Path("splits")) -> Lea
             "blocks": blocks,
             "ablation": _ablation(blocks),
         }
-    sweeps = {p: read_sweeps(runs_root, p) for p in protocols}
-    return Leaderboard(runs_root, protocols, apart, incomplete, sweeps)
+    draws = draw_folders(runs_root)
+    sweeps = {p: [s for folder in draws.values() for s in read_sweeps(folder, p)] for p in protocols}
+    draw_pooled = {}
+    for protocol in protocols:
+        done = [r for r in records if r.protocol == protocol and r.complete]
+        if len({r.draw for r in done}) > 1:
+            draw_pooled[protocol] = pool_draws(done)
+    return Leaderboard(runs_root, protocols, apart, incomplete, sweeps, draw_pooled)
 
 
 def _ablation(blocks: Sequence[Block]) -> dict[str, Any] | None:

@@ -40,6 +40,7 @@ class RunRecord:
     timing: dict[str, float] = field(default_factory=dict)
     demos: dict[str, str] = field(default_factory=dict)  # cell -> demonstrations fingerprint (provenance.demos)
     mechanism: dict[str, Any] = field(default_factory=dict)  # metrics.json "mechanism" (MoDP's routing check)
+    draw: str = ""  # the split draw's folder under a runs root that holds several (docs/report.md, "Split draws")
     suite: str = "grid"
     mode: str = ""  # MetaWorld: scratch | finetune
     unreadable: bool = False  # metrics.json is there but is not JSON (``reason`` says why)
@@ -153,9 +154,32 @@ def _failed_reason(run_dir: Path) -> str | None:
     return f"failed at step {rec.get('step', '?')}: {rec.get('reason', 'see failed.json')} (see {FAILED})"
 
 
+def draw_folders(root: Path) -> dict[str, Path]:
+    """The split draws of a grid runs root: ``{"": root}`` when it holds protocol folders itself, else each
+    sub-folder that does, by name (``<root>/<draw>/<protocol>/<group>/<method>/seed<k>``)."""
+    from ..splits import PROTOCOLS
+
+    if any((root / p).is_dir() for p in PROTOCOLS):
+        return {"": root}
+    return {d.name: d for d in sorted(root.iterdir()) if d.is_dir() and any((d / p).is_dir() for p in PROTOCOLS)}
+
+
 def discover_runs(root: Path, suite: str = "grid") -> list[RunRecord]:
-    """Every run folder under ``root`` in the suite's layout (grid: ``<protocol>/<group>/<method>/seed<k>``;
-    :data:`LAYOUTS`), sorted."""
+    """Every run folder under ``root`` in the suite's layout (grid: ``<protocol>/<group>/<method>/seed<k>``, or
+    one such tree per split draw, :func:`draw_folders`; :data:`LAYOUTS`), sorted."""
+    if suite == "grid" and root.is_dir():
+        draws = draw_folders(root)
+        if list(draws) != [""]:
+            out = []
+            for name, folder in draws.items():
+                for rec in _discover(folder, suite):
+                    rec.draw = name
+                    out.append(rec)
+            return out
+    return _discover(root, suite)
+
+
+def _discover(root: Path, suite: str) -> list[RunRecord]:
     levels = LAYOUTS[suite]
     out = []
     for path in sorted(root.glob("*/" * len(levels) + "seed*")):
