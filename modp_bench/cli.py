@@ -46,8 +46,21 @@ app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # help texts are plain: "[default: 50]" is text, not markup
     help="Benchmark compositional generalization of cross-embodiment policies (MoDP vs HPT).",
 )
+
+
+@app.callback()
+def main_options() -> None:
+    """Benchmark compositional generalization of cross-embodiment policies (MoDP vs HPT)."""
+    from .runtime import threads
+
+    try:
+        threads()
+    except ValueError as exc:
+        typer.secho(f"error: {exc}", fg=typer.colors.RED, err=True)
+        raise typer.Exit(code=2) from None
 
 
 def _user_errors(fn: Callable[..., Any]) -> Callable[..., Any]:

@@ -35,10 +35,11 @@ from .data.normalize import Normalizers
 from .errors import BenchError
 from .experts.core import flag
 from .grid.config import Grid, cell_key
+from .run_folder import EVAL_CELLS
 from .seeds import eval_seeds
 
 Cell = tuple[str, str]
-EVAL_PARTIAL = "eval_cells.json"
+EVAL_PARTIAL = EVAL_CELLS
 CHUNK_EXECUTION = ("first", "ensemble")
 #: The key of a cell's per-episode records in ``eval_cells.json`` (not in metrics.json's cells).
 PER_EPISODE = "per_episode"

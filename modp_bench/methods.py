@@ -22,7 +22,7 @@ A method file (docs/training.md, "Method files")::
 Method files are looked up in the folders of ``$MODP_BASELINES`` (``os.pathsep``-separated), then in
 ``baselines/``; ``extends`` follows the same path. Resolution order: the file (after ``extends``) <
 ``profiles[profile]`` < ``--steps`` / ``--episodes`` <
-``--set a.b=value`` (typed by the existing value; unknown keys are errors).
+``--set SECTION.KEY=VALUE`` (typed by the existing value; unknown keys are errors).
 """
 
 from __future__ import annotations
@@ -212,6 +212,7 @@ def resolve_method(
         if episodes <= 0:
             raise BenchError("must be positive", None, "--episodes")
         cfg.setdefault("eval", {})["episodes"] = int(episodes)
+    _fill_defaults(cfg, path)
     for key, text in overrides.items():
         set_key(cfg, key, text, path)
     if raw.get("steps_of"):
@@ -222,6 +223,26 @@ def resolve_method(
         chain = (*_resolving, name)
         cfg.setdefault("train", {})["steps"] = _steps_of(raw["steps_of"], name, profile, steps, overrides, path, chain)
     return cfg, path
+
+
+def _fill_defaults(cfg: dict[str, Any], file: Path) -> None:
+    """Every section of the config with its dataclass's defaults for the keys the method file leaves out, so that
+    ``--set`` reaches every field (typed by its default) and config.yaml shows what the run used."""
+    import dataclasses
+
+    from .config import DataConfig, EvalConfig, TrainConfig
+    from .policies import get_policy_spec
+
+    spec = get_policy_spec(str(cfg.get("policy")), file)
+    sections: dict[str, type] = {"data": DataConfig, "eval": EvalConfig, **spec.sections}
+    if spec.trains:
+        sections.update(train=TrainConfig, model=spec.model_spec().config_cls)
+    for name, cls in sections.items():
+        given = cfg.get(name)
+        if given is not None and not isinstance(given, dict):
+            continue  # the loader names it
+        defaults = {f.name: f.default for f in dataclasses.fields(cls) if f.default is not dataclasses.MISSING}
+        cfg[name] = {**defaults, **(given or {})}
 
 
 def _steps_of(

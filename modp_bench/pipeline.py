@@ -486,15 +486,25 @@ def run(suite: Suite, request: RunRequest, console: Console | None = None, progr
         raise BenchError(
             f"policy {cfg.policy!r} runs on the {', '.join(spec.suites)} suite only", method_file, "--method"
         )
+    if request.freeze_trunk and request.init is None:
+        raise BenchError("--freeze-trunk fixes a pretrained trunk: give --init PATH", None, "--freeze-trunk")
+    if request.init is not None and spec.trains and spec.from_base is None:
+        from .policies import build_policy_model, trunk_of
+
+        tiny = build_policy_model(cfg.policy, cfg.model, ({"a": 3}, {"e": 3}, {"a": 2}), None, method_file)
+        if trunk_of(tiny) is None:
+            raise BenchError(f"policy {cfg.policy!r} has no trunk", method_file, "--init")
     check_out_dir(request.out if request.out is not None else suite.default_runs, "--out")
     plan = suite.plan(request, cfg, method_file)
     cfg = plan.cfg
-    done = check_run_dir(plan.run_dir, cfg.to_dict(), console)
+    # before the base run: every key but the base run's identity, which is known once the base run is
+    done = check_run_dir(plan.run_dir, _with_saved_base(plan.run_dir, cfg.to_dict()), console)
     if done is not None:
         return done
     base = None
     if cfg.base_method and spec.trains:  # before this run's folder is locked: the base run locks its own
         base = _base_run(suite, request, plan, console, progress)
+        plan.cfg = cfg = cfg.with_run(base_run=base_identity(suite.run_dir(_base_request(request, plan))))
     with lock_run_dir(plan.run_dir):
         done = check_run_dir(plan.run_dir, cfg.to_dict(), console)  # another run may have finished it meanwhile
         if done is not None:
@@ -566,19 +576,55 @@ def _base_run(
     if base_method in (*request.chain, request.method):
         cycle = " -> ".join((*request.chain, request.method, base_method))
         raise BenchError(f"base_method cycle ({cycle})", plan.method_file, "base_method")
-    own = tuple(f"{s}." for s in cfg.spec.sections)
-    base_request = dataclasses.replace(
-        request,
-        method=base_method,
-        overrides={k: v for k, v in request.overrides.items() if not k.startswith(own)} if own else request.overrides,
-        chain=(*request.chain, request.method),
-    )
+    base_request = _base_request(request, plan)
     base_dir = suite.run_dir(base_request)
     if complete_metrics(base_dir) is None:
         console.print(f"{cfg.method} needs its base run: running {base_method} first ({base_dir})")
-        run(suite, base_request, console, progress)
+    # a complete base run is checked like any run (its config must be the one these options resolve to)
+    run(suite, base_request, console, progress)
     suite.check_base(plan, base_dir)
     return load_policy_run(base_dir, plan.device, policy=cfg.spec.base_policy or cfg.policy)
+
+
+def _with_saved_base(run_dir: Path, cfg: dict[str, Any]) -> dict[str, Any]:
+    """``cfg`` with the ``base_run`` of the config.yaml already in ``run_dir`` (if any), for the check made before
+    the base run has been located."""
+    from .grid.config import load_yaml
+    from .run_folder import CONFIG
+
+    path = Path(run_dir) / CONFIG
+    if "base_run" in cfg or not path.is_file():
+        return cfg
+    try:
+        saved = load_yaml(path)
+    except BenchError:
+        return cfg  # check_run_dir names the damaged file
+    return {**cfg, "base_run": saved["base_run"]} if isinstance(saved, dict) and "base_run" in saved else cfg
+
+
+def base_identity(base_dir: Path) -> dict[str, str]:
+    """What a run records of its base run (``base_run`` in config.yaml): the folder's name under the runs root
+    and a digest of its config and its checkpoint's size, so a run is never resumed on another base."""
+    import hashlib
+
+    from .checkpoint import CHECKPOINT
+    from .run_folder import CONFIG
+
+    digest = hashlib.sha256((base_dir / CONFIG).read_bytes())
+    digest.update(str((base_dir / CHECKPOINT).stat().st_size).encode())
+    return {"method": base_dir.parent.name, "seed": base_dir.name, "digest": digest.hexdigest()[:16]}
+
+
+def _base_request(request: RunRequest, plan: RunPlan) -> RunRequest:
+    """The request of a run's base run: the same options, ``method = base_method``, without the ``--set``
+    overrides of the sections the method's policy owns (``modp.*``)."""
+    own = tuple(f"{s}." for s in plan.cfg.spec.sections)
+    return dataclasses.replace(
+        request,
+        method=str(plan.cfg.base_method),
+        overrides={k: v for k, v in request.overrides.items() if not k.startswith(own)} if own else request.overrides,
+        chain=(*request.chain, request.method),
+    )
 
 
 def policy_diagnostics(policy: torch.nn.Module, record: list) -> dict[str, Any]:

@@ -26,6 +26,8 @@ from .errors import BenchError, check_out_dir, ensure_dir, os_error, show_path
 
 CONFIG = "config.yaml"
 METRICS = "metrics.json"
+#: The evaluated cells with their per-episode records, written as each cell finishes (``evaluate.py``).
+EVAL_CELLS = "eval_cells.json"
 #: Written by the training loop when it stops on a non-finite loss or gradient (``train.py``); report lists why.
 FAILED = "failed.json"
 #: The lock file a run holds while it writes its folder (:func:`lock_run_dir`); removed when the run ends.

@@ -31,7 +31,23 @@ def configure() -> None:
                 break
     os.environ.setdefault("MS_SKIP_ASSET_DOWNLOAD_PROMPT", "1")
     # Our policies and experts are single-threaded per env; keep torch from oversubscribing 2 cores.
-    os.environ.setdefault("OMP_NUM_THREADS", os.environ.get("MODP_THREADS", "2"))
+    try:
+        os.environ.setdefault("OMP_NUM_THREADS", str(threads()))
+    except ValueError:
+        pass  # a bad MODP_THREADS: the CLI refuses it in one line before any command runs (cli.main_options)
+
+
+def threads() -> int:
+    """``MODP_THREADS`` (a positive integer; default 2), the torch / OpenMP threads of one process; a
+    ``ValueError`` naming the variable otherwise."""
+    text = os.environ.get("MODP_THREADS", "2")
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise ValueError(f"MODP_THREADS: must be a positive integer, got {text!r}")
+    return n
 
 
 def asset_dir() -> Path:

@@ -198,23 +198,35 @@ def parse_methods(text: str) -> list[str]:
     return items
 
 
+#: More runs per method and group than any sweep here could finish: a typo, refused before any list is built.
+MAX_SEEDS = 1000
+
+
 def parse_seeds(text: str) -> list[int]:
-    """``0,1,2`` or ranges such as ``0-4``."""
+    """``0,1,2`` or ranges such as ``0-4``; at most :data:`MAX_SEEDS` seeds, each a valid training seed."""
+    from .config import MAX_SEED
+
     out: list[int] = []
+    seen: set[int] = set()
     for item in [t.strip() for t in text.split(",") if t.strip()]:
         try:
             if "-" in item[1:]:
-                lo, hi = item.split("-", 1)
-                values = list(range(int(lo), int(hi) + 1))
-                if not values:
+                lo_text, hi_text = item.split("-", 1)
+                lo, hi = int(lo_text), int(hi_text)
+                if hi < lo:
                     raise ValueError
             else:
-                values = [int(item)]
+                lo = hi = int(item)
         except ValueError:
             raise BenchError(f"{item!r} is not a seed or a range LOW-HIGH", None, "--seeds") from None
-        if any(v < 0 for v in values):
-            raise BenchError(f"{item!r}: seeds are non-negative", None, "--seeds")
-        out += [v for v in values if v not in out]
+        if lo < 0 or hi > MAX_SEED:
+            raise BenchError(f"{item!r}: seeds are in [0, {MAX_SEED}]", None, "--seeds")
+        if hi - lo + 1 + len(seen) > MAX_SEEDS:
+            raise BenchError(f"{item!r}: more than {MAX_SEEDS} seeds in one sweep", None, "--seeds")
+        for v in range(lo, hi + 1):
+            if v not in seen:
+                seen.add(v)
+                out.append(v)
     if not out:
         raise BenchError("no seeds given", None, "--seeds")
     return out

@@ -832,3 +832,93 @@ def test_sigterm_to_a_parallel_collect_stops_its_workers_and_leaves_resumable_st
     for stem in ("a4_e4", "a5_e4"):
         assert json.loads((demos / f"{stem}.json").read_text())["modp"]["episodes"] == 60
         assert not (demos / f"{stem}.partial").exists()
+
+
+# -- values the environment, the seed list, a trunkless policy or a hand-edited metrics.json bring -----------------
+def test_a_bad_modp_threads_is_one_line_before_any_command(tmp_path: Path) -> None:
+    for value in ("0", "-1", "abc"):
+        env = {**os.environ, "MODP_THREADS": value}
+        env.pop("OMP_NUM_THREADS", None)
+        r = subprocess.run(
+            [sys.executable, "-m", "modp_bench", "make-splits", "--out", str(tmp_path / "s")],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+        assert r.stderr.strip().splitlines() == [f"error: MODP_THREADS: must be a positive integer, got {value!r}"]
+        assert not (tmp_path / "s").exists()
+
+
+def test_a_huge_seed_list_is_refused_before_it_is_built(tmp_path: Path) -> None:
+    out = tmp_path / "runs"
+    before = snapshot(tmp_path)
+    t0 = time.perf_counter()
+    r = CliRunner().invoke(app, ["sweep", "--seeds", "0-99999999", "--out", str(out)])
+    check_bad_input(r, "--seeds: '0-99999999': more than 1000 seeds", before, tmp_path, absent=(out,))
+    assert time.perf_counter() - t0 < 60  # refused, not enumerated (a hang here was the failure)
+    r = CliRunner().invoke(app, ["sweep", "--seeds", "3-1", "--out", str(out)])
+    check_bad_input(r, "is not a seed or a range", before, tmp_path, absent=(out,))
+
+
+@pytest.mark.parametrize(
+    ("option", "text"),
+    [
+        (["--freeze-trunk"], "--freeze-trunk: --freeze-trunk fixes a pretrained trunk: give --init PATH"),
+        (["--init", "x.pt"], "mlp.yaml: --init: policy 'mlp' has no trunk"),
+        (["--init", "x.pt", "--freeze-trunk"], "mlp.yaml: --init: policy 'mlp' has no trunk"),
+    ],
+)
+def test_a_trunk_option_on_a_policy_without_a_trunk_is_one_line(tmp_path: Path, option: list[str], text: str) -> None:
+    out = tmp_path / "runs"
+    ckpt = tmp_path / "x.pt"
+    import torch
+
+    torch.save({"trunk.blocks.0.norm_1.weight": torch.ones(4)}, ckpt)
+    argv = [a if a != "x.pt" else str(ckpt) for a in option]
+    before = snapshot(tmp_path)
+    r = CliRunner().invoke(app, ["run", "--method", "mlp", "--out", str(out), *argv])
+    check_bad_input(r, text, before, tmp_path, absent=(out,))
+
+
+def test_a_metrics_json_that_contradicts_its_own_episode_records_is_refused(tmp_path: Path) -> None:
+    runs = tmp_path / "runs"
+    d = runs / "canonical" / "cross-domain" / "hpt" / "seed0"
+    d.mkdir(parents=True)
+    cell = {"episodes": 3, "successes_once": 3, "successes_at_end": 3, "success_once": 1.0, "success_at_end": 1.0}
+    metrics = {"suite": "grid", "method": "hpt", "group": "cross-domain", "protocol": "canonical", "seed": 0,
+               "grid_hash": "g", "split_hash": "s", "cells": {"a4:e5": cell}, "avg_success_once": 1.0,
+               "provenance": {}, "complete": True}  # fmt: skip
+    (d / "metrics.json").write_text(json.dumps(metrics))
+    records = {**cell, "successes_once": 0, "successes_at_end": 0, "success_once": 0.0, "success_at_end": 0.0}
+    (d / "eval_cells.json").write_text(json.dumps({"episodes": 3, "cells": {"a4:e5": records}}))
+    out = tmp_path / "out"
+    before = snapshot(tmp_path)
+    r = CliRunner().invoke(app, ["report", "--runs", str(runs), "--out", str(out)])
+    line = check_bad_input(r, "cells.a4:e5.successes_once: 3 in metrics.json but 0", before, tmp_path, absent=(out,))
+    assert "metrics.json" in line
+
+
+def test_every_set_example_in_readme_and_docs_is_accepted() -> None:
+    """Each ``--set key=value`` that README.md or docs/ shows resolves and type-checks for a method it applies to."""
+    import re
+
+    from modp_bench.methods import check_config, resolve_method
+
+    texts = [REPO_ROOT / "README.md", *sorted((REPO_ROOT / "docs").glob("*.md"))]
+    examples = sorted({m for p in texts for m in re.findall(r"--set ([a-z][\w.]*)=([^\s`'\")\]<]+)", p.read_text())})
+    assert len(examples) >= 10, examples
+    for key, value in examples:
+        if key.startswith("eval.max_steps") or value.isupper():
+            continue  # MetaWorld's own evaluation key (tests/test_metaworld.py); a placeholder such as SIZE
+        errors = []
+        for method in ("modp", "hpt", "mlp"):
+            try:
+                raw, path = resolve_method(method, "quick", overrides={key: value})
+                check_config(raw, path)
+                break
+            except BenchError as exc:
+                errors.append(str(exc))
+        else:
+            raise AssertionError(f"--set {key}={value} is refused by every method: {errors}")

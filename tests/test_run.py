@@ -313,7 +313,7 @@ def test_bad_interface_and_seed_set_exit_2_and_write_nothing(tiny, tmp_path: Pat
         (["--set", "train.batch_per_cell=-1"], "train.batch_per_cell"),
         (["--set", "train.batch_size=0"], "train.batch_size"),
         (["--set", "model.width=0"], "model.width: must be >= 1"),
-        (["--init", str(garbage)], "not a plain-tensor checkpoint"),
+        (["--init", str(garbage)], "--init: policy 'mlp' has no trunk"),
     ]:
         r = _invoke([*run_args(tiny, "mlp"), *bad])
         assert r.exit_code == 2, (bad, r.output)

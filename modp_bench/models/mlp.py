@@ -55,7 +55,7 @@ class MLPPolicy(nn.Module):
         layers: list[nn.Module] = [nn.ReLU(), nn.Dropout(cfg.dropout)]
         for _ in range(cfg.n_layers - 1):
             layers += [nn.Linear(w, w), nn.ReLU(), nn.Dropout(cfg.dropout)]
-        self.trunk = nn.Sequential(*layers)
+        self.body = nn.Sequential(*layers)  # the shared ReLU layers (not a trunk --init could load)
         self.heads = keyed_heads(action_dims, sharing and sharing["heads"], cfg.horizon, lambda n: nn.Linear(w, n))
 
     def head_output(self, raw: torch.Tensor, agent: str) -> torch.Tensor:
@@ -63,7 +63,7 @@ class MLPPolicy(nn.Module):
 
     def forward(self, agent_obs: torch.Tensor, env_obs: torch.Tensor, agent: str, env: str) -> torch.Tensor:
         """Normalised action chunk ``[B, H, A]`` for one cell."""
-        h = self.trunk(self.agent_in[agent](agent_obs) + self.env_in[env](env_obs))
+        h = self.body(self.agent_in[agent](agent_obs) + self.env_in[env](env_obs))
         return self.head_output(self.heads[agent](h), agent)
 
     def forward_cells(self, batches: list[dict]) -> list[torch.Tensor]:
@@ -72,7 +72,7 @@ class MLPPolicy(nn.Module):
         xa = grouped_call(self.agent_in, agents, [b["agent_obs"] for b in batches])
         xe = grouped_call(self.env_in, envs, [b["env_obs"] for b in batches])
         sizes = [int(x.shape[0]) for x in xa]
-        h = self.trunk(torch.cat([a + e for a, e in zip(xa, xe, strict=True)])).split(sizes)
+        h = self.body(torch.cat([a + e for a, e in zip(xa, xe, strict=True)])).split(sizes)
         return grouped_call(self.heads, agents, list(h), post=lambda a, y: self.head_output(y, a))
 
     def compute_loss(self, batches: list[dict]) -> tuple[torch.Tensor, dict[str, float]]:

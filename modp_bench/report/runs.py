@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import BenchError
-from ..run_folder import FAILED, METRICS
+from ..run_folder import EVAL_CELLS, FAILED, METRICS
 
 DEFAULT_RUNS = Path("results/runs")
 DEFAULT_OUT = Path("results")
@@ -134,6 +134,7 @@ def load_run(path: Path, folder: Mapping[str, str | int], suite: str = "grid") -
                 raise BenchError(f"{c[rate]} != {cnt}/episodes = {k}/{n}", mpath, f"{w}{rate}")
             counts[cnt] = k
         rec.cells[str(key)] = counts
+    _check_episode_records(path, mpath, rec.cells)
     mech = m.get("mechanism")
     rec.mechanism = mech if isinstance(mech, dict) else {}
     timing = m.get("timing") if isinstance(m.get("timing"), dict) else {}
@@ -152,6 +153,30 @@ def _failed_reason(run_dir: Path) -> str | None:
     if not isinstance(rec, dict):
         return None
     return f"failed at step {rec.get('step', '?')}: {rec.get('reason', 'see failed.json')} (see {FAILED})"
+
+
+def _check_episode_records(path: Path, mpath: Path, cells: dict[str, dict[str, int]]) -> None:
+    """A run's metrics.json agrees with its own per-cell evaluation records (``eval_cells.json``, where the run
+    folder has one): a metrics.json edited by hand, or copied from another run, is refused in one line."""
+    records = path / EVAL_CELLS
+    if not records.is_file():
+        return
+    try:
+        done = json.loads(records.read_text(encoding="utf-8")).get("cells") or {}
+    except (OSError, ValueError, AttributeError):
+        raise BenchError("unreadable or not a JSON object", records) from None
+    for key, c in cells.items():
+        got = done.get(key)
+        if not isinstance(got, dict):
+            continue  # a cell evaluated before records were kept
+        for cnt in ("episodes", "successes_once", "successes_at_end"):
+            if cnt in got and got[cnt] != c[cnt]:
+                raise BenchError(
+                    f"{c[cnt]} in metrics.json but {got[cnt]} in the run's own {EVAL_CELLS}; a metrics.json edited "
+                    "or copied from another run?",
+                    mpath,
+                    f"cells.{key}.{cnt}",
+                )
 
 
 def draw_folders(root: Path) -> dict[str, Path]:
