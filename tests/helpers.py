@@ -37,7 +37,7 @@ def run_cli(*args: str, die_at: int | None = None, cwd: Path | None = None) -> s
     """``modp-bench ARGS`` as ``python -m modp_bench`` (the command line ``modp-bench sweep`` runs), one thread.
 
     ``die_at``: the training loop SIGKILLs its own process after that step (``modp_bench.train.DIE_ENV``)."""
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MODP_THREADS": "1"}  # a sweep passes MODP_THREADS on
     env.pop(DIE_ENV, None)
     if die_at is not None:
         env[DIE_ENV] = str(die_at)
