@@ -90,7 +90,7 @@ def load_modp_run(run_dir: Path, device: torch.device | str = "cpu") -> dict[str
     cfg = _read_yaml(cfg_path)
     if cfg.get("suite", "grid") != "grid":
         raise BenchError(f"a {cfg.get('suite')!r} run; the routing bench evaluates grid runs", cfg_path, "suite")
-    if cfg.get("policy") != "modp":
+    if not _routes(cfg.get("policy")):
         raise BenchError(
             f"not a MoDP run (policy {cfg.get('policy')!r}); pass a --method modp run folder", cfg_path, "policy"
         )
@@ -125,7 +125,7 @@ def load_modp_run(run_dir: Path, device: torch.device | str = "cpu") -> dict[str
     if ckpt.get("format") != CHECKPOINT_FORMAT:
         raise BenchError(f"not a modp-bench training checkpoint ({ckpt.get('format')!r})", ckpt_path, "format")
     extra = ckpt.get("extra") or {}
-    if extra.get("policy") != "modp":
+    if not _routes(extra.get("policy")):
         raise BenchError(f"not a MoDP checkpoint (policy {extra.get('policy')!r})", ckpt_path, "extra.policy")
     steps = int(cfg.get("train", {}).get("steps", 0))
     if int(ckpt.get("step", -1)) < steps:
@@ -548,3 +548,14 @@ def _table(r: dict[str, Any]) -> Table:
         f"{t['avg']['action_gap_mean_abs']:.4f}",
     )
     return table
+
+
+def _routes(policy: object) -> bool:
+    """Whether ``policy`` is a MoDP policy: registered with MoDP's ``modp:`` section (its routing settings)."""
+    from ..models.modp import MoDPConfig
+    from ..policies import get_policy_spec
+
+    try:
+        return MoDPConfig in get_policy_spec(str(policy)).sections.values()
+    except BenchError:
+        return False

@@ -388,9 +388,21 @@ def load_loss_curves(run_dir: Path):
     if val_path.exists():
         v = _read_csv(val_path, ("step", "val_action_loss")).drop_duplicates("step", keep="last")
         out["val"] = out["step"].map(v.set_index("step")["val_action_loss"])
-    elif _config(run_dir).get("policy") == "hpt" and "val_loss" in df:
+    elif "val_loss" in df and _objective_is_imitation(_config(run_dir).get("policy")):
         out["val"] = pd.to_numeric(df["val_loss"], errors="coerce")
     return out
+
+
+def _objective_is_imitation(policy: object) -> bool:
+    """Whether a policy's training loss is the imitation loss alone (no sections of its own adding terms, as
+    MoDP's λ·L_AEPD), so that its logged ``val_loss`` is comparable to another's validation imitation loss."""
+    from ..policies import get_policy_spec
+
+    try:
+        spec = get_policy_spec(str(policy))
+    except BenchError:
+        return False
+    return spec.trains and not spec.sections and spec.from_base is None
 
 
 def loss_curves_png(runs: list[RunRecord], prov: dict) -> bytes | None:
