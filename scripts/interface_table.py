@@ -16,7 +16,7 @@ import json
 import sys
 from pathlib import Path
 
-from modp_bench.provenance import collect, markdown_footer
+from modp_bench.provenance import collect, doc_footer
 
 GROUPS = ("in-domain", "cross-agent", "cross-env", "cross-domain")
 
@@ -69,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
         f"Average success_once over each group's held-out cells, seed {args.seed}, 30 episodes per cell; in "
         "brackets the successes per held-out cell, in the split's order."
     )
-    print(markdown_footer(collect()))
+    print(doc_footer(collect(), "docs/interface.md"))
     return 0
 
 

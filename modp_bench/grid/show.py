@@ -319,14 +319,14 @@ def update_doc(path: str | Path, steps: int = 5) -> None:
     import contextlib
     import io
 
-    from ..provenance import collect, markdown_footer
+    from ..provenance import collect, doc_footer
 
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
         code = show_grid(None, check=True, as_json=True, steps=steps)
     payload = json.loads(buf.getvalue())
     prov = collect(f"modp-bench grid --check --json --steps {steps}  (via python -m modp_bench.grid.show {path})")
-    block = f"{DOC_BEGIN}\n{markdown_tables(payload)}\n{markdown_footer(prov)}{DOC_END}"
+    block = f"{DOC_BEGIN}\n{markdown_tables(payload)}\n{doc_footer(prov, str(path))}{DOC_END}"
     path = Path(path)
     text = path.read_text()
     if DOC_BEGIN not in text or DOC_END not in text:
