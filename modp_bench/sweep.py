@@ -38,7 +38,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from .errors import BenchError
+from .errors import BenchError, check_out_dir
 from .run_folder import METRICS, complete_metrics
 
 STATUS_STYLE = {
@@ -652,6 +652,7 @@ def sweep_cmd(
         raise BenchError(f"unknown backend {backend!r} (known: local, ray)", None, "--backend")
     if address and backend != "ray":
         raise BenchError("only used with --backend ray", None, "--address")
+    check_out_dir(out, "--out")
     method_list = parse_methods(methods)
     expected = check_methods(method_list, profile, episodes, overrides)
     jobs = plan(

@@ -431,11 +431,17 @@ def _fs_argv(tmp: Path, command: str, out: Path) -> list[str]:
     if command == "report":  # one unfinished run: listed, and the leaderboard is written
         (tmp / "runs" / "canonical" / "cross-domain" / "hpt" / "seed0").mkdir(parents=True, exist_ok=True)
         return ["report", "--runs", str(tmp / "runs"), "--out", str(out)]
+    if command == "sweep":
+        return ["sweep", "--methods", "expert", "--groups", "cross-domain", "--seeds", "0", "--out", str(out)]
+    if command == "bench":
+        return ["bench", "train", "--steps", "1", "--methods", "mlp", "--out", str(out)]
     return ["make-splits", "--out", str(out)]
 
 
 @pytest.mark.parametrize("kind", ["5000 characters", "300-character name", "a file", "read-only"])
-@pytest.mark.parametrize("command", ["run", "collect", "collect metaworld", "report", "make-splits", "experts"])
+@pytest.mark.parametrize(
+    "command", ["run", "collect", "collect metaworld", "report", "make-splits", "experts", "sweep", "bench"]
+)
 def test_an_out_the_file_system_refuses_is_one_line(tmp_path: Path, monkeypatch, command: str, kind: str) -> None:
     out, text = _out_path(tmp_path, kind)
     argv = _fs_argv(tmp_path, command, out)

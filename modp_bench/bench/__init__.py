@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..errors import BenchError
+from ..errors import BenchError, check_out_dir
 
 
 def bench_cmd(
@@ -23,6 +23,7 @@ def bench_cmd(
     grid_path: Path | None = None,
     methods: str | None = None,
 ) -> None:
+    check_out_dir(out, "--out")  # before any work: a bench runs for minutes
     if what == "routing":
         from .routing import bench_routing
 
