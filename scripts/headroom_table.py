@@ -23,6 +23,8 @@ INTERFACES = ("shared", "per-agent", "proprio")
 PROTOCOLS = ("canonical", "paper")
 METHODS = ("hpt", "mlp", "oracle")
 LOW, HIGH, ORACLE_BAR = 0.15, 0.85, 0.9
+#: The headroom a board needs to rank methods at the paper's margins (the issue's bar).
+MIN_HEADROOM = 0.3
 
 
 def load(runs: Path, interface: str, protocol: str, group: str, method: str) -> dict | None:
@@ -99,13 +101,22 @@ def main() -> None:
             + " |"
         )
     lines.append("")
-    if chosen is not None:
-        lines.append(f"**Informative setting: `{chosen['interface']}` × `{chosen['protocol']}`** "
-                     f"(headroom {fmt(chosen['headroom'])}).")  # fmt: skip
-    elif all(r["complete"] for r in rows):
-        lines.append("No candidate's oracle is >= 0.9 in every group: no setting is informative by the rule.")
+    complete = all(r["complete"] for r in rows)
+    if chosen is None:
+        lines.append(
+            "No candidate's oracle is >= 0.9 in every group: no setting is informative by the rule."
+            if complete
+            else "Not every candidate is complete yet, and none of the complete ones qualifies: no setting is chosen."
+        )
     else:
-        lines.append("Not every candidate is complete yet: no setting is chosen.")
+        name = f"`{chosen['interface']}` × `{chosen['protocol']}` (headroom {fmt(chosen['headroom'])})"
+        if not complete:
+            lines.append(f"Not every candidate is complete yet: no setting is chosen. Leading so far: {name}.")
+        else:
+            lines.append(f"**Informative setting: {name}.**")
+        if chosen["headroom"] < MIN_HEADROOM:
+            lines.append(f"Its headroom is below {MIN_HEADROOM}: no candidate so far gives the board the headroom "
+                         "it needs (docs/interface.md).")  # fmt: skip
     lines.append("\n## HPT per held-out cell\n")
     for r in rows:
         for g in GROUP_ORDER:
