@@ -503,8 +503,8 @@ def run(suite: Suite, request: RunRequest, console: Console | None = None, progr
         return done
     base = None
     if cfg.base_method and spec.trains:  # before this run's folder is locked: the base run locks its own
-        base = _base_run(suite, request, plan, console, progress)
-        plan.cfg = cfg = cfg.with_run(base_run=base_identity(suite.run_dir(_base_request(request, plan))))
+        base, base_dir = _base_run(suite, request, plan, console, progress)
+        plan.cfg = cfg = cfg.with_run(base_run=base_identity(base_dir))
     with lock_run_dir(plan.run_dir):
         done = check_run_dir(plan.run_dir, cfg.to_dict(), console)  # another run may have finished it meanwhile
         if done is not None:
@@ -567,10 +567,10 @@ def _train_and_evaluate(
 
 def _base_run(
     suite: Suite, request: RunRequest, plan: RunPlan, console: Console, progress: bool
-) -> tuple[torch.nn.Module, Normalizers]:
+) -> tuple[tuple[torch.nn.Module, Normalizers], Path]:
     """The base run of a method with ``base_method:`` (MoDP's π_base; any other policy continues a run of its
-    own policy): the finished run of the same suite, group or mode and seed, run first when it is not complete,
-    with the same options and the ``--set`` overrides that are not the method's own sections (``modp.*``)."""
+    own policy) and its folder: the finished run of the same suite, group or mode and seed, run first when it is
+    not complete, with the same options and the ``--set`` overrides that are not the method's own sections."""
     cfg = plan.cfg
     base_method = str(cfg.base_method)
     if base_method in (*request.chain, request.method):
@@ -583,7 +583,7 @@ def _base_run(
     # a complete base run is checked like any run (its config must be the one these options resolve to)
     run(suite, base_request, console, progress)
     suite.check_base(plan, base_dir)
-    return load_policy_run(base_dir, plan.device, policy=cfg.spec.base_policy or cfg.policy)
+    return load_policy_run(base_dir, plan.device, policy=cfg.spec.base_policy or cfg.policy), base_dir
 
 
 def _with_saved_base(run_dir: Path, cfg: dict[str, Any]) -> dict[str, Any]:

@@ -17,7 +17,6 @@ What the pipeline calls on a built policy is :class:`Policy`.
 
 from __future__ import annotations
 
-import dataclasses
 import importlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -98,22 +97,16 @@ class PolicySpec:
 
 
 POLICIES: dict[str, PolicySpec] = {}
-
-
-def _register(spec: PolicySpec, module: str) -> None:
-    # the same module registering again (a plugin file imported anew) replaces its entry; another clashes
-    old = POLICIES.get(spec.name)
-    if old is not None and _module_of(old) != module:
-        raise ValueError(f"policy {spec.name!r} is registered twice")
-    POLICIES[spec.name] = dataclasses.replace(spec)
-    _MODULES[spec.name] = module
-
-
+#: The module that registered each policy: the same module registering again (a plugin file imported anew)
+#: replaces its entry; another module clashes.
 _MODULES: dict[str, str] = {}
 
 
-def _module_of(spec: PolicySpec) -> str:
-    return _MODULES.get(spec.name, "")
+def _register(spec: PolicySpec, module: str) -> None:
+    if spec.name in POLICIES and _MODULES[spec.name] != module:
+        raise ValueError(f"policy {spec.name!r} is registered twice")
+    POLICIES[spec.name] = spec
+    _MODULES[spec.name] = module
 
 
 def register_policy(name: str, config_cls: type | None, **options: Any) -> Callable[[Callable], Callable]:
