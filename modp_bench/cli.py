@@ -113,8 +113,10 @@ def grid_cmd(
 
 @command("make-splits")
 def make_splits(
-    protocol: str = typer.Option("canonical", "--protocol", help="paper (Table 2's lists) | canonical"),
-    seed: int = typer.Option(0, "--seed", help="Seed of the canonical protocol's draw."),
+    protocol: str = typer.Option(
+        "canonical", "--protocol", help="canonical | paper (Table 2's lists) | block (whole cross blocks held out)"
+    ),
+    seed: int = typer.Option(0, "--seed", help="Seed of the draw (canonical; block's in-domain)."),
     out: Path = typer.Option(Path("splits"), "--out", help="Folder for <protocol>/<group>.yaml."),
     force: bool = typer.Option(False, "--force", help="Overwrite split files that differ.", metavar=FLAG),
     grid: Path | None = GRID_OPT,
@@ -183,7 +185,7 @@ def run(
     ),
     group: str = typer.Option("cross-domain", "--group", help="in-domain | cross-agent | cross-env | cross-domain"),
     suite: str = typer.Option("grid", "--suite", help="grid | metaworld"),
-    protocol: str = typer.Option("canonical", "--protocol", help="canonical | paper (which splits/ folder)."),
+    protocol: str = typer.Option("canonical", "--protocol", help="canonical | paper | block (which splits/ folder)."),
     seed: int = typer.Option(0, "--seed", help="Training seed (every RNG of the run)."),
     profile: str = typer.Option("quick", "--profile", help="quick (2-core CPU) | paper (GPU)"),
     steps: int = typer.Option(None, "--steps", help="Override training steps."),
@@ -233,7 +235,7 @@ def run(
 
 @command()
 def sweep(
-    protocol: str = typer.Option("canonical", "--protocol", help="canonical | paper"),
+    protocol: str = typer.Option("canonical", "--protocol", help="canonical | paper | block"),
     groups: str = typer.Option("all", "--groups", help="all, or in-domain,cross-agent,cross-env,cross-domain"),
     methods: str = typer.Option("hpt,modp", "--methods", help="Comma list of method files of baselines/."),
     seeds: str = typer.Option(

@@ -1,13 +1,15 @@
 """Held-out splits of the agent x environment grid (MoDP paper, Definition 1 / Eq. 1, Table 2, Fig. 5).
 
-Two protocols write one split file per evaluation group (``splits/<protocol>/<group>.yaml``):
+Three protocols write one split file per evaluation group (``splits/<protocol>/<group>.yaml``):
 
 * ``paper``: the five held-out combinations of each group exactly as printed in Table 2 (alpha_i -> a_i,
   epsilon_j -> e_j), in the table's order, oddities included; the inconsistencies are reported as warnings.
 * ``canonical`` (default): the Fig. 5 blocks are derived from the grid's agent and env domains and each group
   holds out ``min(5, |block|)`` cells of its own block, drawn with a seed.
+* ``block``: in-domain as ``canonical``; each cross group holds out its whole block, so no agent of the held-out
+  agent domain ever trained on a task of the held-out env domain.
 
-In both protocols the training set of a group is every other cell of the grid. The validator enforces
+In every protocol the training set of a group is every other cell of the grid. The validator enforces
 Definition 1 (Eq. 1): every test agent and every test env is seen in some training cell, and no test cell
 is a training cell. See docs/splits.md for the reasoning behind every choice.
 
@@ -35,7 +37,9 @@ from .grid.config import Grid, cell_key, load_grid, load_yaml
 Cell = tuple[str, str]
 
 GROUPS: tuple[str, ...] = ("in-domain", "cross-agent", "cross-env", "cross-domain")
-PROTOCOLS: tuple[str, ...] = ("canonical", "paper")
+PROTOCOLS: tuple[str, ...] = ("canonical", "paper", "block")
+#: Protocols whose splits are drawn with a seed (the paper protocol has none).
+SEEDED_PROTOCOLS: tuple[str, ...] = ("canonical", "block")
 HELD_OUT_PER_GROUP = 5  # Table 2: "Each group contains 5 held-out combinations."
 
 _GROUP_ALIASES = {
@@ -61,7 +65,7 @@ PAPER_TABLE2: dict[str, tuple[Cell, ...]] = {
 _FIELDS: dict[str, str] = {
     "protocol": "string",
     "group": "string",
-    "seed": "integer (canonical) or null (paper)",
+    "seed": "integer (canonical, block) or null (paper)",
     "grid_hash": "string",
     "test": "list of [agent, env]",
     "train": "list of [agent, env]",
@@ -86,7 +90,7 @@ def normalize_group(name: str) -> str:
 
 
 def normalize_protocol(name: str) -> str:
-    """``paper`` or ``canonical`` (any case); anything else raises :class:`BenchError` with field ``--protocol``."""
+    """``canonical``, ``paper`` or ``block`` (any case); anything else raises :class:`BenchError` (``--protocol``)."""
     key = str(name).strip().lower()
     if key not in PROTOCOLS:
         raise BenchError(f"unknown protocol {name!r} (known: {', '.join(PROTOCOLS)})", None, "--protocol")
@@ -213,20 +217,37 @@ def _draw(block: list[Cell], k: int, rng: random.Random) -> list[Cell]:
     return sorted(block[i] for i in order[:k])
 
 
-def _canonical_test(grid: Grid, group: str, seed: int) -> list[Cell]:
+def _check_domains(grid: Grid, protocol: str) -> None:
     for which, domains in (("agent", grid.agent_domains()), ("env", grid.env_domains())):
         if len(domains) < 2:
             raise BenchError(
-                f"the canonical protocol needs >= 2 {which} domains (Fig. 5 blocks), this grid has one: "
+                f"the {protocol} protocol needs >= 2 {which} domains (Fig. 5 blocks), this grid has one: "
                 f"{next(iter(domains))!r}",
                 grid.source,
                 f"{which}s.*.domain",
             )
+
+
+def _canonical_test(grid: Grid, group: str, seed: int) -> list[Cell]:
+    _check_domains(grid, "canonical")
     block = group_blocks(grid)[group]
     # One draw suffices: with >= 2 agent domains and >= 2 env domains every agent (env) of a block also has
     # cells outside it, and all of those are training cells, so Definition 1 cannot fail. make_split still
     # checks it and fails loudly rather than redrawing (docs/splits.md).
     return _draw(block, min(HELD_OUT_PER_GROUP, len(block)), random.Random(seed))
+
+
+def _block_test(grid: Grid, group: str, seed: int) -> list[Cell]:
+    # The whole cross block is held out: each of its agents is still seen on the home envs' other domain and each
+    # of its envs with the home agents, so Definition 1 holds (docs/splits.md, protocol block).
+    _check_domains(grid, "block")
+    if group == "in-domain":
+        return _canonical_test(grid, group, seed)
+    return list(group_blocks(grid)[group])
+
+
+def _expected_test(grid: Grid, protocol: str, group: str, seed: int) -> list[Cell]:
+    return _block_test(grid, group, seed) if protocol == "block" else _canonical_test(grid, group, seed)
 
 
 def _check_paper_grid(grid: Grid) -> None:
@@ -245,7 +266,7 @@ def _check_paper_grid(grid: Grid) -> None:
 def make_split(grid: Grid, protocol: str, group: str, seed: int = 0) -> Split:
     """Build the split of ``group`` under ``protocol`` for ``grid`` (validated, warnings attached).
 
-    Training set (both protocols): every grid cell that is not a test cell of this group.
+    Training set (every protocol): every grid cell that is not a test cell of this group.
     """
     protocol, group = normalize_protocol(protocol), normalize_group(group)
     if protocol == "paper":
@@ -255,12 +276,12 @@ def make_split(grid: Grid, protocol: str, group: str, seed: int = 0) -> Split:
     else:
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             raise BenchError(f"expected a non-negative integer, got {seed!r}", None, "--seed")
-        test = _canonical_test(grid, group, seed)
+        test = _expected_test(grid, protocol, group, seed)
         split_seed = seed
     train = [c for c in sorted(grid.cells) if c not in test]
     split = Split(protocol, group, split_seed, grid.hash(), train, test)
     bad = _definition1_violation(train, test)
-    if bad is not None:  # unreachable for both protocols on a grid that passed the checks above
+    if bad is not None:  # unreachable for every protocol on a grid that passed the checks above
         raise BenchError(f"Definition 1 (Eq. 1) fails for the {protocol} {group} split: {bad}", grid.source, group)
     split.warnings = split_warnings(split, grid)
     return split
@@ -275,6 +296,11 @@ def render_split(split: Split, grid: Grid) -> str:
     """The exact file text of ``split`` (deterministic: fixed field order, fixed cell order, fixed style)."""
     if split.protocol == "paper":
         how = "test: Table 2 of the MoDP paper, verbatim and in its order (alpha_i -> a_i, epsilon_j -> e_j)"
+    elif split.protocol == "block" and split.group != "in-domain":
+        how = (
+            f"test: all {len(split.test)} cells of the {split.group} block ({_describe_block(grid, split.group)}), "
+            "see docs/splits.md"
+        )
     else:
         how = (
             f"test: {len(split.test)} cells of the {split.group} block ({_describe_block(grid, split.group)}) "
@@ -329,8 +355,8 @@ def validate_split(raw: Any, grid: Grid, file: str | Path) -> Split:
 
     Rules: all fields present, typed, none unknown; known protocol and group; ``grid_hash`` matches; every cell
     is ``[agent, env]`` with ids in the grid, no duplicates; test non-empty; and Definition 1 (Eq. 1):
-    train and test disjoint, every test agent and every test env in some training cell. Paper and canonical
-    splits must also cover the grid (train + test = all cells), which catches truncated files.
+    train and test disjoint, every test agent and every test env in some training cell. Splits must also cover
+    the grid (train + test = all cells), which catches truncated files.
     """
     file = str(file)
     if not isinstance(raw, dict):
@@ -356,7 +382,7 @@ def validate_split(raw: Any, grid: Grid, file: str | Path) -> Split:
     seed = raw["seed"]
     if protocol == "paper" and seed is not None:
         raise BenchError(f"the paper protocol has no random draw: expected null, got {seed!r}", file, "seed")
-    if protocol == "canonical" and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
+    if protocol in SEEDED_PROTOCOLS and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
         raise BenchError(f"expected a non-negative integer, got {seed!r}", file, "seed")
     if raw["grid_hash"] != grid.hash():
         raise BenchError(
@@ -435,11 +461,11 @@ def split_warnings(split: Split, grid: Grid) -> list[str]:
             out.append(f"test cells differ from the paper's Table 2 {split.group} list")
     elif split.seed is not None:
         try:
-            expected = _canonical_test(grid, split.group, split.seed)
+            expected = _expected_test(grid, split.protocol, split.group, split.seed)
         except BenchError:
             expected = None
         if expected is not None and sorted(split.test) != expected:
-            out.append(f"test cells differ from the draw of `{_command('canonical', split.seed)}`")
+            out.append(f"test cells differ from the draw of `{_command(split.protocol, split.seed)}`")
     return out
 
 

@@ -55,7 +55,7 @@ def all_cells(grid) -> list[list[str]]:
 # --- regeneration --------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("protocol", ["canonical", "paper"])
+@pytest.mark.parametrize("protocol", ["canonical", "paper", "block"])
 def test_committed_splits_regenerate_byte_identically(tmp_path: Path, protocol: str) -> None:
     res = cli("make-splits", "--protocol", protocol, "--out", tmp_path)
     assert res.exit_code == 0, res.output
@@ -134,6 +134,30 @@ def test_canonical_draws_are_in_block_and_satisfy_definition1(grid, seed: int) -
         assert {a for a, _ in s.test} <= set(s.train_agents) and {e for _, e in s.test} <= set(s.train_envs)
         assert s.warnings == []
         assert make_split(grid, "canonical", group, seed).test == s.test  # deterministic
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_block_protocol_holds_out_whole_cross_blocks(grid, seed: int) -> None:
+    blocks = group_blocks(grid)
+    for group in GROUPS:
+        s = make_split(grid, "block", group, seed)
+        expected = make_split(grid, "canonical", group, seed).test if group == "in-domain" else blocks[group]
+        assert s.test == expected and s.protocol == "block" and s.seed == seed
+        assert sorted(s.train + s.test) == sorted(grid.cells) and not set(s.train) & set(s.test)
+        assert {a for a, _ in s.test} <= set(s.train_agents) and {e for _, e in s.test} <= set(s.train_envs)
+        assert s.warnings == []
+    # no fixed arm ever trains on a drawer in cross-agent, no Fetch on a tabletop task in cross-env
+    assert not set(make_split(grid, "block", "cross-agent", seed).train) & set(blocks["cross-agent"])
+    assert not set(make_split(grid, "block", "cross-env", seed).train) & set(blocks["cross-env"])
+
+
+def test_block_file_with_a_trained_block_cell_is_flagged(tmp_path: Path, grid) -> None:
+    raw = yaml.safe_load((SPLITS / "block" / "cross-agent.yaml").read_text())
+    raw["train"].append(raw["test"].pop(0))
+    f = tmp_path / "cross-agent.yaml"
+    f.write_text(yaml.safe_dump(raw))
+    s = load_split(f, grid)
+    assert any("differ from the draw of `modp-bench make-splits --protocol block --seed 0`" in w for w in s.warnings)
 
 
 def test_seeds_give_different_draws(grid) -> None:
@@ -393,7 +417,7 @@ def test_split_hash_is_order_independent_and_content_sensitive(grid) -> None:
 @pytest.mark.parametrize(
     ("args", "expected"),
     [
-        (["--protocol", "papers"], "--protocol: unknown protocol 'papers' (known: canonical, paper)"),
+        (["--protocol", "papers"], "--protocol: unknown protocol 'papers' (known: canonical, paper, block)"),
         (["--seed", "-1"], "--seed: expected a non-negative integer"),
     ],
 )

@@ -12,6 +12,7 @@ import numpy as np
 
 from ..errors import BenchError
 from ..seeds import DEFAULT_RUN_SEEDS
+from ..splits import PROTOCOLS
 from ..stats import (
     Estimate,
     pooled_rate,
@@ -78,7 +79,7 @@ def group_order(groups: Iterable[str]) -> list[str]:
 
 def protocol_order(protocols: Iterable[str]) -> list[str]:
     protocols = set(protocols)
-    known = [p for p in ("canonical", "paper") if p in protocols]
+    known = [p for p in PROTOCOLS if p in protocols]
     return known + sorted(protocols - set(known))
 
 
