@@ -17,17 +17,31 @@ import json
 from pathlib import Path
 
 from modp_bench import provenance
+from modp_bench.grid.config import load_grid
 from modp_bench.report.paper import GROUP_ORDER
+from modp_bench.splits import make_split
 
 INTERFACES = ("shared", "per-agent", "proprio")
-PROTOCOLS = ("canonical", "paper")
+PROTOCOLS = ("canonical", "paper", "block")
 METHODS = ("hpt", "mlp", "oracle")
 LOW, HIGH, ORACLE_BAR = 0.15, 0.85, 0.9
 #: The headroom a board needs to rank methods at the paper's margins (the issue's bar).
 MIN_HEADROOM = 0.3
 
 
+def same_split_as_canonical(protocol: str, group: str) -> bool:
+    """Whether ``protocol``'s seed-0 split of ``group`` has canonical's training and test cells (then the
+    canonical run is that experiment, and the table reads it)."""
+    if protocol == "canonical":
+        return False
+    grid = load_grid()
+    a, b = make_split(grid, protocol, group, 0), make_split(grid, "canonical", group, 0)
+    return sorted(a.test) == sorted(b.test) and sorted(a.train) == sorted(b.train)
+
+
 def load(runs: Path, interface: str, protocol: str, group: str, method: str) -> dict | None:
+    if same_split_as_canonical(protocol, group):
+        protocol = "canonical"
     path = runs / interface / protocol / group / method / "seed0" / "metrics.json"
     try:
         m = json.loads(path.read_text())
@@ -117,6 +131,11 @@ def main() -> None:
         if chosen["headroom"] < MIN_HEADROOM:
             lines.append(f"Its headroom is below {MIN_HEADROOM}: no candidate so far gives the board the headroom "
                          "it needs (docs/interface.md).")  # fmt: skip
+    shared = [f"{p} {g}" for p in PROTOCOLS for g in GROUP_ORDER if same_split_as_canonical(p, g)]
+    if shared:
+        lines.append(
+            f"Read from the canonical runs (same training and test cells as canonical's split): {', '.join(shared)}."
+        )
     lines.append("\n## HPT per held-out cell\n")
     for r in rows:
         for g in GROUP_ORDER:
