@@ -1,0 +1,22 @@
+#!/usr/bin/env bash
+# A leaderboard over split draws and training seeds (docs/report.md, "Split draws"): for each draw seed N the
+# splits of PROTOCOL drawn with seed N (splits/draws/sN/, committed), then one sweep of every method into
+# OUT/sN; `modp-bench report --runs OUT` pools the draws. Resumable: rerun it and complete runs are skipped.
+#   PROTOCOL=block INTERFACE=shared DRAWS="0 1 2 3 4" SEEDS=0 OUT=results/informative/runs bash scripts/board_sweep.sh
+#   PROTOCOL=paper DRAWS=0 SEEDS=0-2 OUT=results/paper-protocol/runs bash scripts/board_sweep.sh  # no draw: seed 0
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+PY="${PYTHON:-.venv/bin/python}"
+DEMOS="${DEMOS:-data/demos}"
+WORKERS="${WORKERS:-2}"
+METHODS="${METHODS:-hpt,modp,hpt-equal-steps,mlp,oracle,expert}"
+: "${PROTOCOL:?set PROTOCOL}" "${OUT:?set OUT}" "${DRAWS:?set DRAWS, e.g. 0 1 2}" "${SEEDS:?set SEEDS, e.g. 0 or 0-2}"
+set_interface=()
+[ -n "${INTERFACE:-}" ] && set_interface=(--set "interface=$INTERFACE")
+for draw in $DRAWS; do
+  splits="splits/draws/s$draw"
+  [ "$PROTOCOL" = paper ] && splits=splits
+  [ "$PROTOCOL" = paper ] || "$PY" -m modp_bench make-splits --protocol "$PROTOCOL" --seed "$draw" --out "$splits"
+  "$PY" -m modp_bench sweep --protocol "$PROTOCOL" --splits "$splits" --groups all --methods "$METHODS" \
+    --seeds "$SEEDS" --workers "$WORKERS" --demos "$DEMOS" --out "$OUT/s$draw" "${set_interface[@]}"
+done
