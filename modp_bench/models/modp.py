@@ -274,11 +274,13 @@ class MoDPPolicy(nn.Module):
         ``forward``, ``act`` and ``compute_loss`` follow the variant inside the ``with``; leaving restores the
         learned routing. A variant changes no parameter or buffer: inside it nothing is tracked (no Eq. 12 window,
         no routing mass, no cell means), even in training mode with gradients on. Each manager can be entered
-        again (and nested). ``{}`` without policy prototypes (there is no routing over them to vary).
+        again (and nested). ``{}`` without policy prototypes (there is no routing over them to vary); no
+        ``"wrong_pair"`` when training saw a single cell (there is no other cell to route by).
         """
         if not self.cfg.policy_prototypes:
             return {}
-        return {mode: _RoutingVariant(self, mode) for mode in ROUTE_VARIANTS}
+        modes = [m for m in ROUTE_VARIANTS if m != "wrong_pair" or len(self._training_cells()) != 1]
+        return {mode: _RoutingVariant(self, mode) for mode in modes}
 
     def variant_info(self) -> dict:
         """JSON-able record of the variants used so far: ``wrong_pair_of`` (cell ``"agent:env"`` -> the training
@@ -633,6 +635,10 @@ class MoDPPolicy(nn.Module):
                 captured[key] = (inp[0].detach(), out)
 
             handles.append(module.register_forward_hook(fwd))
+        # A frozen trunk (--freeze-trunk) still needs the graph through its matrices for these gradients.
+        frozen = [w for w in self.base.trunk.parameters() if not w.requires_grad]
+        for w in frozen:
+            w.requires_grad_(True)
         try:
             pooled = self.base.trunk(tokens)
             per_sample = torch.cat(
@@ -642,11 +648,13 @@ class MoDPPolicy(nn.Module):
                     for (s, e, a, _), b in zip(segments, batches, strict=True)
                 ]
             )
+            keys = [key for key, _, _ in self._matrices]
+            outs = torch.autograd.grad(per_sample.sum(), [captured[k][1] for k in keys])
         finally:
             for h in handles:
                 h.remove()
-        keys = [key for key, _, _ in self._matrices]
-        outs = torch.autograd.grad(per_sample.sum(), [captured[k][1] for k in keys])
+            for w in frozen:
+                w.requires_grad_(False)
         result = {}
         for key, gout in zip(keys, outs, strict=True):
             g = ppd.per_sample_linear_grads(captured[key][0], gout)  # [N, out, in]
