@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from helpers import run_cli, stable
 
 from modp_bench.errors import BenchError
@@ -68,9 +69,20 @@ def test_the_metaworld_recipe_does_not_follow_the_grid_s():
 def test_parse_tasks():
     assert mt.parse_tasks("mt21") == list(mt.MT21)
     assert mt.parse_tasks("door-open-v2, hand-insert-v3,door-open") == ["door-open-v3", "hand-insert-v3"]
+    assert mt.parse_tasks("pretrain") == list(mt.PRETRAIN) and len(mt.PRETRAIN) == 29
+    assert not set(mt.PRETRAIN) & set(mt.MT21)
+    assert mt.parse_tasks("pick-place-v2,door-open") == ["pick-place-v3", "door-open-v3"]
     with pytest.raises(BenchError) as exc:
-        mt.parse_tasks("door-open-v3,pick-place-v3")
-    assert exc.value.field == "--tasks" and "pick-place-v3" in str(exc.value)
+        mt.parse_tasks("door-open-v3,pick-plaice-v3")
+    assert exc.value.field == "--tasks" and "pick-plaice-v3" in str(exc.value)
+
+
+@pytest.mark.metaworld
+def test_pretrain_tasks_are_mt50_outside_table1():
+    from metaworld.env_dict import MT50_V3
+
+    assert list(mt.PRETRAIN) == [t for t in MT50_V3 if t not in mt.MT21]
+    mt.check_installed(mt.PRETRAIN)
 
 
 def test_obs_split_partitions_the_39_dims():
@@ -266,3 +278,31 @@ def test_run_killed_mid_training_resumes_to_the_same_metrics(tmp_path):
         return json.loads((root / "scratch" / "hpt" / "seed0" / "metrics.json").read_text())
 
     assert stable(metrics(tmp_path / "a")) == stable(metrics(tmp_path / "b"))
+
+
+@pytest.mark.metaworld
+@pytest.mark.slow
+def test_trunk_pretrained_here_initialises_a_frozen_finetune(tmp_path):
+    """The finetune columns' recipe, tiny: HPT on a pretraining task, then HPT and MoDP on a Table-1 task from its
+    checkpoint with the trunk frozen; the config names the trunk and the trunk's weights stay the pretrained."""
+    import torch
+
+    from modp_bench.checkpoint import load_checkpoint
+    from modp_bench.metaworld_suite.collect import collect_cmd
+
+    demos = tmp_path / "demos"
+    collect_cmd("reach-v3,door-open-v3", 2, 1, demos)
+    small = ["--episodes", "1", "--steps", "2", "--set", "eval.max_steps=10", "--demos", str(demos)]
+    pre = ["--tasks", "reach-v3", "--out", str(tmp_path / "pre")]  # reach-v3: one of the pretraining tasks
+    _runs_ok(run_cli("run", "--suite", "metaworld", "--method", "hpt", *pre, *small, cwd=tmp_path))
+    trunk = tmp_path / "pre" / "scratch" / "hpt" / "seed0" / "checkpoint.pt"
+    ft = ["--tasks", "door-open-v3", "--init", str(trunk), "--freeze-trunk", "--out", str(tmp_path / "runs")]
+    for method in ("hpt", "modp"):
+        _runs_ok(run_cli("run", "--suite", "metaworld", "--method", method, *ft, *small, cwd=tmp_path))
+        run_dir = tmp_path / "runs" / "finetune" / method / "seed0"
+        cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
+        assert cfg["init"] == str(trunk) and cfg["freeze_trunk"] is True
+        assert json.loads((run_dir / "metrics.json").read_text())["mode"] == "finetune"
+    before = {k: v for k, v in load_checkpoint(trunk)["model"].items() if k.startswith("trunk.")}
+    after = load_checkpoint(tmp_path / "runs" / "finetune" / "hpt" / "seed0" / "checkpoint.pt")["model"]
+    assert before and all(torch.equal(v, after[k]) for k, v in before.items())

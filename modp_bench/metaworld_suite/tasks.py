@@ -1,4 +1,5 @@
-"""The 21 MetaWorld tasks of the paper's Table 1 and the paper's published numbers.
+"""The 21 MetaWorld tasks of the paper's Table 1, the paper's published numbers, and the other 29 MT50 tasks
+(:data:`PRETRAIN`), on which this project pretrains the trunk of the finetune columns (docs/metaworld.md).
 
 The paper (Table 1, "Per-task success rate on 20 MetaWorld tasks"; the table has 21 rows) names MetaWorld v2 tasks.
 MetaWorld 3.1.1 ships only ``-v3`` environments, so each paper name ``X-v2`` maps one-to-one to ``X-v3``
@@ -37,6 +38,18 @@ PAPER_TASKS: tuple[str, ...] = (
 PAPER_TO_V3: dict[str, str] = {p: p.removesuffix("-v2") + "-v3" for p in PAPER_TASKS}
 V3_TO_PAPER: dict[str, str] = {v: p for p, v in PAPER_TO_V3.items()}
 MT21: tuple[str, ...] = tuple(PAPER_TO_V3[p] for p in PAPER_TASKS)
+#: MetaWorld's MT50 tasks outside Table 1, in ``metaworld.env_dict.MT50_V3``'s order: the pretraining tasks of the
+#: trunk "pretrained here" (never a Table-1 task, so no finetune task was seen in pretraining).
+PRETRAIN: tuple[str, ...] = (
+    "faucet-close-v3", "hammer-v3", "handle-press-side-v3", "handle-press-v3", "handle-pull-side-v3",
+    "handle-pull-v3", "lever-pull-v3", "pick-place-wall-v3", "pick-out-of-hole-v3", "pick-place-v3",
+    "plate-slide-v3", "plate-slide-side-v3", "plate-slide-back-v3", "plate-slide-back-side-v3",
+    "peg-insert-side-v3", "peg-unplug-side-v3", "soccer-v3", "stick-push-v3", "stick-pull-v3", "push-v3",
+    "push-wall-v3", "push-back-v3", "reach-v3", "reach-wall-v3", "shelf-place-v3", "sweep-into-v3", "sweep-v3",
+    "window-open-v3", "window-close-v3",
+)  # fmt: skip
+#: The task sets ``--tasks`` accepts by name.
+TASK_SETS: dict[str, tuple[str, ...]] = {"mt21": MT21, "all": MT21, "pretrain": PRETRAIN}
 
 # The paper's Table 1, transcribed exactly: task -> (HPT finetune, HPT scratch, MoDP finetune, MoDP scratch).
 PAPER_COLUMNS: tuple[tuple[str, str], ...] = (
@@ -81,34 +94,31 @@ def paper_value(task_v3: str, method: str, mode: str) -> float | None:
 
 
 def parse_tasks(spec: str | None, field: str = "--tasks") -> list[str]:
-    """``mt21`` (all 21, Table-1 order) or a comma list of task names.
+    """``mt21`` (all 21, Table-1 order), ``pretrain`` (the other 29 MT50 tasks) or a comma list of task names.
 
     Both spellings are accepted (``door-open-v3`` and the paper's ``door-open-v2``); the result uses v3 names,
     deduplicated, in the order given. An unknown name raises :class:`BenchError` naming ``--tasks``.
     """
     text = (spec or "mt21").strip()
-    if text.lower() in ("mt21", "all"):
-        return list(MT21)
+    if text.lower() in TASK_SETS:
+        return list(TASK_SETS[text.lower()])
+    known = (*MT21, *PRETRAIN)
     out: list[str] = []
     for raw in text.split(","):
         name = raw.strip()
         if not name:
             continue
-        v3 = PAPER_TO_V3.get(name, name)
-        if v3 not in MT21:
-            bare = name.removesuffix("-v2").removesuffix("-v3")
-            if bare + "-v3" in MT21:
-                v3 = bare + "-v3"
-            else:
-                raise BenchError(
-                    f"unknown MetaWorld task {name!r}: use mt21 or names from Table 1 ({', '.join(MT21)})",
-                    None,
-                    field,
-                )
+        v3 = name.removesuffix("-v2").removesuffix("-v3") + "-v3"
+        if v3 not in known:
+            raise BenchError(
+                f"unknown MetaWorld task {name!r}: use mt21, pretrain or MT50 task names (Table 1: {', '.join(MT21)})",
+                None,
+                field,
+            )
         if v3 not in out:
             out.append(v3)
     if not out:
-        raise BenchError("no task given: use mt21 or a comma list of task names", None, field)
+        raise BenchError("no task given: use mt21, pretrain or a comma list of task names", None, field)
     return out
 
 
