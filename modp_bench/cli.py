@@ -156,7 +156,9 @@ def experts(
 def collect(
     suite: str = typer.Option("grid", "--suite", help="grid | metaworld"),
     cells: str = typer.Option("all", "--cells", help="grid suite: cells"),
-    tasks: str = typer.Option("mt21", "--tasks", help="metaworld suite: mt21 or name,name"),
+    tasks: str = typer.Option(
+        "mt21", "--tasks", help="metaworld suite: mt21, pretrain (the 29 other MT50 tasks) or name,name"
+    ),
     episodes: int = typer.Option(None, "--episodes", help="Successful demos per cell/task [default: 50]."),
     workers: int = typer.Option(1, "--workers", help="Cells / tasks collected in parallel processes."),
     out: Path = typer.Option(None, "--out", help="Default data/demos (grid) or data/metaworld."),
@@ -203,7 +205,9 @@ def run(
         [], "--set", help="Config override, e.g. modp.num_prototypes=4 or interface=per-agent"
     ),
     device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
-    tasks: str = typer.Option("mt21", "--tasks", help="metaworld suite: mt21 or name,name"),
+    tasks: str = typer.Option(
+        "mt21", "--tasks", help="metaworld suite: mt21, pretrain (the 29 other MT50 tasks) or name,name"
+    ),
     grid: Path | None = GRID_OPT,
 ) -> None:
     """Train a method on a split's training cells and evaluate it on the held-out cells."""
