@@ -445,3 +445,23 @@ def test_run_bootstrap_mean():
     assert stats.run_bootstrap_mean([0.5]).low is None
     with pytest.raises(ValueError):
         stats.run_bootstrap_mean([])
+
+
+def test_paper_protocol_block_shows_table2_beside_ours(runs: Path, tmp_path: Path):
+    cells, paper = rp.PAPER_TABLE2["cross-agent"]
+    write_run(runs, "hpt", 0, {c: (30, 3 * i, 3 * i) for i, c in enumerate(sorted(cells))}, "cross-agent", "paper")
+    run_report(runs, tmp_path / "out")
+    md = (tmp_path / "out" / "leaderboard.md").read_text()
+    lines = md.splitlines()
+    # every paper-protocol group gets the two paper rows (cells from its split file where nothing ran)
+    assert sum(line.startswith("| hpt (paper) |") for line in lines) == 4
+    assert sum(line.startswith("| modp (paper) |") for line in lines) == 4
+    start = next(i for i, line in enumerate(lines) if line.startswith("| Method |") and set(cells) <= set(
+        x.strip() for x in line.strip("|").split("|")))  # fmt: skip
+    header = lines[start]
+    row = next(line for line in lines[start:] if line.startswith("| hpt (paper) |"))
+    order = [x.strip() for x in header.strip("|").split("|")][1:-3]  # the block's cells, as ours are shown
+    values = [x.strip() for x in row.strip("|").split("|")][1:-2]
+    by_cell = dict(zip(cells, paper["hpt"], strict=False))
+    assert sorted(order) == sorted(cells)
+    assert values == [f"{by_cell[c]:.2f}" for c in order] + [f"{paper['hpt'][-1]:.2f}"]

@@ -67,6 +67,13 @@ def block_table(block: Block, title: str) -> Table:
             [_method_label(m), *cells, format_estimate(res.avg_once), _episodes_text(res), _seeds_text(res, n_missing)]
         )
     notes = []
+    paper_rows = _paper_rows(block)
+    if paper_rows:
+        rows += paper_rows
+        notes.append(
+            "Paper rows: Table 2 as printed, per cell (its Avg column as printed). The paper's training sets, "
+            "demonstrations and episode counts are not ours: beside ours, not comparable one to one."
+        )
     if block.cells_source not in ("runs", "none"):
         notes.append(f"No runs yet; held-out cells from {block.cells_source}.")
     elif block.cells_source == "none":
@@ -86,6 +93,20 @@ def block_table(block: Block, title: str) -> Table:
         notes.append(f"Missing runs (— or fewer seeds), {len(missing)}:")
         notes += [f"`{x['command']}`" for x in missing]
     return Table(title, cols, rows, notes)
+
+
+def _paper_rows(block: Block) -> list[list[str]]:
+    """Table 2's own HPT and MoDP figures for a paper-protocol block whose cells are Table 2's (same set)."""
+    if block.protocol != "paper" or block.group not in PAPER_TABLE2:
+        return []
+    cells, rows = PAPER_TABLE2[block.group]
+    if set(cells) != set(block.cells):
+        return []
+    out = []
+    for m, vals in rows.items():
+        by_cell = dict(zip(cells, vals, strict=False))
+        out.append([f"{m} (paper)", *[f"{by_cell[c]:.2f}" for c in block.cells], f"{vals[-1]:.2f}", MISSING, "paper"])
+    return out
 
 
 def demos_note(runs: Sequence[RunRecord]) -> str:
