@@ -4,19 +4,25 @@ without importing MetaWorld or MuJoCo; bad input is one line. Quick: reads run f
 
 from __future__ import annotations
 
+import csv
 import io
 import json
 import os
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
+import yaml
 from helpers import run_cli
 from rich.console import Console
 from test_committed_leaderboard import CSV_PROVENANCE, MD_PROVENANCE, json_body, without
 
 from modp_bench.errors import BenchError
-from modp_bench.metaworld_suite.report import report_metaworld
+from modp_bench.metaworld_suite.report import FIG6_FIELDS, report_metaworld
+from modp_bench.metaworld_suite.tasks import MT21
+from modp_bench.report.paper import TABLE3_ROWS
+from modp_bench.stats import run_bootstrap_mean, wilson_interval
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "results" / "metaworld"
@@ -94,3 +100,284 @@ def test_bad_runs_folder_and_logs_are_one_line(tmp_path: Path) -> None:
         _report(tmp_path)
     assert err.value.file == str(metrics.parent / "train_log.csv")
     assert not (tmp_path / "out").exists()
+
+
+# ---- synthetic run folders: Table 1 over seeds, paired differences, trunks, Table 3, Fig. 6, mechanism -----------
+
+TASKS = list(MT21)
+EPISODES = 30
+
+
+def _write_run(
+    root: Path,
+    mode: str,
+    method: str,
+    seed: int,
+    successes: list[int],
+    cfg: dict | None = None,
+    mechanism: dict | None = None,
+) -> Path:
+    """A complete run folder ``root/<mode>/<method>/seed<k>/`` from the committed HPT (or, for a MoDP-policy
+    method, MoDP) run: ``successes[i]`` of 30 episodes on Table 1's i-th task; ``cfg`` merged into config.yaml
+    (``modp:`` key by key)."""
+    cfg = dict(cfg or {})
+    policy = cfg.get("policy", "modp" if method.startswith("modp") else "hpt")
+    src = REPO / RUNS / "scratch" / ("modp" if policy == "modp" else "hpt") / "seed0"
+    d = root / mode / method / f"seed{seed}"
+    d.mkdir(parents=True)
+    m = json.loads((src / "metrics.json").read_text())
+    cells = {
+        t: {"episodes": EPISODES, "successes_once": k, "successes_at_end": k}
+        for t, k in zip(TASKS, successes, strict=True)
+    }
+    m |= {"method": method, "mode": mode, "seed": seed, "cells": cells}
+    if mechanism is not None:
+        m["mechanism"] = mechanism
+    (d / "metrics.json").write_text(json.dumps(m))
+    c = yaml.safe_load((src / "config.yaml").read_text())
+    modp = cfg.pop("modp", {})
+    c |= {"method": method, "mode": mode, "seed": seed, "policy": policy, **cfg}
+    if modp:
+        c["modp"] = {**c["modp"], **modp}
+    (d / "config.yaml").write_text(yaml.safe_dump(c, sort_keys=False))
+    return d
+
+
+def _counts(seed: int, shift: int) -> list[int]:
+    """Per-task successes that differ between tasks and seeds (0..30)."""
+    return [(3 * i + 7 * seed + shift) % (EPISODES + 1) for i in range(len(TASKS))]
+
+
+def _avg(counts: list[int]) -> float:
+    return float(np.mean(np.array(counts) / EPISODES))
+
+
+def _run_report(tmp_path: Path) -> tuple[dict, str, str]:
+    """The report on tmp_path/runs into tmp_path/out: (leaderboard.json, leaderboard.md, leaderboard.csv)."""
+    _report(tmp_path)
+    out = tmp_path / "out"
+    return (
+        json.loads((out / "leaderboard.json").read_text()),
+        (out / "leaderboard.md").read_text(),
+        (out / "leaderboard.csv").read_text(),
+    )
+
+
+def _csv(text: str) -> list[dict]:
+    return list(csv.DictReader(line for line in text.splitlines() if not line.startswith("# ")))
+
+
+def test_seeds_pooled_and_paired_differences_by_hand(tmp_path: Path) -> None:
+    runs = tmp_path / "runs"
+    modp = {s: _counts(s, 12) for s in (0, 1, 2)}
+    equal = {s: _counts(s, 9) for s in (1, 2, 3)}  # paired with MoDP on seeds 1 and 2
+    for s, k in modp.items():
+        _write_run(runs, "scratch", "modp", s, k)
+    for s, k in equal.items():
+        _write_run(runs, "scratch", "hpt-equal-steps", s, k)
+    _write_run(runs, "scratch", "hpt", 0, _counts(0, 4))  # paired with MoDP on seed 0 only
+    data, md, text = _run_report(tmp_path)
+
+    cols = {(c["method"], c["mode"]): c for c in data["columns"]}
+    assert cols[("modp", "scratch")]["seeds"] == [0, 1, 2] and cols[("hpt-equal-steps", "scratch")]["seeds"] == [
+        1,
+        2,
+        3,
+    ]
+    assert "| Seeds pooled | 0 | — | 1 (0) | — | 0 | — | 3 (0,1,2) | — | 3 (1,2,3) | — |" in md
+
+    paired = {(p["mode"], p["baseline"]): p for p in data["paired"]}
+    p = paired[("scratch", "hpt-equal-steps")]
+    diffs = [_avg(modp[s]) - _avg(equal[s]) for s in (1, 2)]
+    assert p["seeds"] == [1, 2] and p["value"] == pytest.approx(np.mean(diffs))
+    assert [x["difference"] for x in p["per_seed"]] == pytest.approx(diffs)
+    boot = run_bootstrap_mean(diffs)  # the grid's helper for paired differences
+    assert (p["low"], p["high"]) == pytest.approx((boot.low, boot.high)) and p["low"] <= p["value"] <= p["high"]
+    one = paired[("scratch", "hpt")]
+    assert one["seeds"] == [0] and one["low"] is None and one["interval"] == "one seed: no interval"
+    assert one["value"] == pytest.approx(_avg(modp[0]) - _avg(_counts(0, 4)))
+    assert f"{one['value']:+.3f} (one seed: no interval)" in md
+    assert paired[("finetune", "hpt")]["value"] is None  # nothing ran in finetune: shown, with no number
+    assert "| scratch | MoDP − HPT at MoDP's total steps (`hpt-equal-steps`) | 2 (1,2) | " in md
+
+    rows = [r for r in _csv(text) if r["table"] == "paired" and r["mode"] == "scratch"]
+    row = next(r for r in rows if r["baseline"] == "hpt-equal-steps")
+    assert row["seed_list"] == "1 2" and float(row["difference"]) == pytest.approx(np.mean(diffs), abs=1e-4)
+    assert float(row["ci_low"]) == pytest.approx(boot.low, abs=1e-4)
+    t1 = next(
+        r for r in _csv(text) if r["table"] == "table1" and r["label"] == "MoDP scratch" and r["task"] == "average"
+    )
+    assert t1["seed_list"] == "0 1 2" and t1["seeds"] == "3"
+
+
+def _torch_file(path: Path, ours: bool) -> Path:
+    import torch
+
+    from modp_bench.checkpoint import CHECKPOINT_FORMAT
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({"format": CHECKPOINT_FORMAT, "model": {}} if ours else {"state_dict": {}}, path)
+    return path
+
+
+@pytest.mark.parametrize(
+    ("inits", "here"),
+    [
+        (["ours/checkpoint.pt"], True),  # a modp-bench checkpoint on disk
+        (["hpt_base/checkpoint.pt"], False),  # named checkpoint.pt, but the file on disk is not ours
+        (["gone/checkpoint.pt"], True),  # gone: judged by its name
+        (["gone/trunk.pth"], False),
+        (["ours/checkpoint.pt", "gone/trunk.pth"], False),  # every run of the column must qualify
+    ],
+)
+def test_finetune_label_follows_each_runs_init(tmp_path: Path, inits: list[str], here: bool) -> None:
+    _torch_file(tmp_path / "ours" / "checkpoint.pt", ours=True)
+    _torch_file(tmp_path / "hpt_base" / "checkpoint.pt", ours=False)
+    for seed, init in enumerate(inits):
+        cfg = {"init": str(tmp_path / init), "freeze_trunk": True}
+        _write_run(tmp_path / "runs", "finetune", "hpt", seed, _counts(seed, 5), cfg)
+    data, md, text = _run_report(tmp_path)
+    col = next(c for c in data["columns"] if (c["method"], c["mode"]) == ("hpt", "finetune"))
+    label = "HPT finetune (trunk pretrained here)" if here else "HPT finetune"
+    assert col["label"] == label and [r["trunk"]["here"] for r in col["runs"]] == [
+        "ours" in i or i == "gone/checkpoint.pt" for i in inits
+    ]
+    assert f"| {label} — ours | paper (HPT-Base trunk) |" in md
+    assert "MoDP finetune — ours (not run) | paper (HPT-Base trunk) |" in md  # the paper's column keeps its trunk
+    note = next(line for line in md.splitlines() if line.startswith(f"- {label}: trunk "))
+    assert all(f"`{tmp_path / i}`" in note for i in inits) and "frozen in every run" in note
+    assert ("not labelled" in note) is not here
+    assert {r["label"] for r in _csv(text) if r["method"] == "hpt" and r["mode"] == "finetune"} == {label}
+
+
+TABLE3 = ("modp", "modp-no-aepd-loss", "modp-no-agent-env-prototypes", "modp-no-policy-prototypes")
+ABLATION_CFG = {
+    "modp-no-aepd-loss": {"modp": {"aepd_loss": False}},
+    "modp-no-agent-env-prototypes": {"modp": {"agent_env_prototypes": False}},
+    "modp-no-policy-prototypes": {"modp": {"policy_prototypes": False}},
+    "modp": {},
+}
+
+
+@pytest.mark.parametrize("finetune", [TABLE3, TABLE3[:3]])
+def test_table3_block_mode_and_missing_rows(tmp_path: Path, finetune: tuple[str, ...]) -> None:
+    runs = tmp_path / "runs"
+    for i, method in enumerate(finetune):
+        _write_run(runs, "finetune", method, 0, _counts(0, i), ABLATION_CFG[method])
+    _write_run(runs, "scratch", "modp", 0, _counts(0, 20))
+    _write_run(runs, "scratch", "modp", 1, _counts(1, 20))
+    _write_run(runs, "scratch", "modp-no-aepd-loss", 0, _counts(0, 11), ABLATION_CFG["modp-no-aepd-loss"])
+    data, md, text = _run_report(tmp_path)
+    block = data["table3"]
+    rows = {r["method"]: r for r in block["rows"]}
+    assert [r["method"] for r in block["rows"]] == [m for m, _, _ in TABLE3_ROWS] and len(rows) == 4
+    assert {m: r["paper_table3"] for m, r in rows.items()} == {m: p for m, _, p in TABLE3_ROWS}
+    if len(finetune) == 4:
+        assert block["mode"] == "finetune" and block["why"] == "all four methods have finetune runs"
+        assert rows["modp-no-policy-prototypes"]["average"]["rate"] == pytest.approx(_avg(_counts(0, 3)))
+        assert "Wilson" not in rows["modp"]["average"]["interval"] and rows["modp"]["seeds"] == [0]
+    else:
+        assert block["mode"] == "scratch" and block["why"] == "no finetune runs of modp-no-policy-prototypes"
+        assert rows["modp"]["seeds"] == [0, 1] and rows["modp"]["average"]["interval"].startswith("seed bootstrap")
+        assert rows["modp-no-aepd-loss"]["average"]["rate"] == pytest.approx(_avg(_counts(0, 11)))
+        for missing in ("modp-no-policy-prototypes", "modp-no-agent-env-prototypes"):  # shown, not dropped
+            assert rows[missing]["average"] is None and rows[missing]["seeds"] == []
+            assert f"| {missing} |" in md and f"| {missing} |" in md.split("## Table 3")[1].split("## ")[0]
+        assert "Not run in scratch: modp-no-policy-prototypes, modp-no-agent-env-prototypes" in md
+    assert f"## Table 3: MoDP's ablations — {block['mode']}" in md
+    t3 = [r for r in _csv(text) if r["table"] == "table3"]
+    assert [r["method"] for r in t3] == [m for m, _, _ in TABLE3_ROWS] and {r["mode"] for r in t3} == {block["mode"]}
+    table1_head = md.split("\n| Task")[1].split("\n")[0]
+    assert "modp-no-aepd-loss" not in table1_head  # the ablations have their own block
+
+
+def test_fig6_points_come_from_config_yaml(tmp_path: Path) -> None:
+    runs = tmp_path / "runs"
+    ft = {
+        "modp": {},
+        "modp-k4": {"modp": {"num_prototypes": 8}},  # named k4, configured with 8: plotted at 8
+        "modp-gamma0.1": {"modp": {"gamma": 0.1}},
+        "modp-gamma0.2": {"modp": {"gamma": 0.2}},
+        "modp-no-aepd-loss": ABLATION_CFG["modp-no-aepd-loss"],  # K = 6, γ = 0.05 but not MoDP's setting
+        "hpt": {},
+    }
+    for i, (method, cfg) in enumerate(ft.items()):
+        _write_run(runs, "finetune", method, 0, _counts(0, i), cfg)
+    _write_run(runs, "finetune", "modp-k4", 1, _counts(1, 0), ft["modp-k4"])  # seed 1: not in Fig. 6
+    _write_run(runs, "scratch", "modp-k2", 0, _counts(0, 9), {"modp": {"num_prototypes": 2}})  # other mode
+    data, md, _ = _run_report(tmp_path)
+    out = tmp_path / "out"
+    fig6 = data["fig6"]
+    assert fig6["mode"] == "finetune" and fig6["defaults"] == {"num_prototypes": 6, "gamma": 0.05}
+    k = fig6["panels"]["prototypes"]["points"]
+    assert [(p["method"], p["num_prototypes"]) for p in k] == [("modp", 6), ("modp-k4", 8)]
+    g = fig6["panels"]["gamma"]["points"]
+    assert [(p["method"], p["gamma"]) for p in g] == [("modp", 0.05), ("modp-gamma0.1", 0.1), ("modp-gamma0.2", 0.2)]
+    assert fig6["left_out"] == ["modp-no-aepd-loss (modp.aepd_loss)"]
+    counts = _counts(0, 1)  # modp-k4's seed-0 run
+    low, high = wilson_interval(sum(counts), EPISODES * len(TASKS))
+    assert (k[1]["success"], k[1]["low"], k[1]["high"]) == pytest.approx((_avg(counts), low, high))
+
+    rows = _csv((out / "fig6.csv").read_text())
+    assert (out / "fig6.csv").read_text().startswith("# generated by: ")
+    assert list(rows[0]) == list(FIG6_FIELDS)
+    assert [(r["panel"], r["method"], r["num_prototypes"], r["gamma"]) for r in rows][:2] == [
+        ("prototypes", "modp", "6", "0.05"), ("prototypes", "modp-k4", "8", "0.05")
+    ]  # fmt: skip
+    assert float(rows[1]["success"]) == pytest.approx(_avg(counts), abs=1e-4) and rows[1]["episodes"] == "630"
+    for name in ("fig6_prototypes.png", "fig6_gamma.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and name in data["figures"]
+    assert not list(runs.rglob("fig6*"))  # beside leaderboard.md, never in a run folder
+    table1_head = md.split("\n| Task")[1].split("\n")[0]
+    assert "modp-k4" not in table1_head and "modp-gamma0.1" not in table1_head and "MoDP finetune" in table1_head
+    assert "Fig. 6 (a): success against number of prototypes" in md and "not run (" not in md
+
+
+def test_fig6_with_fewer_than_two_points_is_not_run(tmp_path: Path) -> None:
+    runs = tmp_path / "runs"
+    _write_run(runs, "scratch", "modp", 0, _counts(0, 3))
+    _write_run(runs, "scratch", "modp-gamma0.1", 0, _counts(0, 4), {"modp": {"gamma": 0.1}})
+    data, md, _ = _run_report(tmp_path)
+    out = tmp_path / "out"
+    assert data["fig6"]["mode"] == "scratch"  # no Fig. 6 variant ran in finetune
+    assert not data["fig6"]["panels"]["prototypes"]["drawn"] and data["fig6"]["panels"]["gamma"]["drawn"]
+    assert "Fig. 6 (a), success against K: not run (1 point(s); needs 2" in md
+    assert (out / "fig6_gamma.png").exists() and not (out / "fig6_prototypes.png").exists()
+    assert {r["panel"] for r in _csv((out / "fig6.csv").read_text())} == {"gamma"}
+    shutil.rmtree(runs / "scratch" / "modp-gamma0.1")
+    shutil.rmtree(out)
+    _, md, _ = _run_report(tmp_path)
+    assert "Fig. 6 (b), success against γ: not run" in md and not list(out.glob("fig6*"))
+
+
+def _routing(k: int, n: int = 630) -> dict:
+    low, high = wilson_interval(k, n)
+    return {"successes": k, "episodes": n, "success": k / n, "ci95": [round(low, 4), round(high, 4)]}
+
+
+def test_mechanism_table_for_metaworld_modp_runs(tmp_path: Path) -> None:
+    runs = tmp_path / "runs"
+    mech = {
+        "learned": _routing(500),
+        "uniform": _routing(300),
+        "wrong_pair": _routing(310),
+        "routing_acts": True,
+        "diagnostics_train": {"agent_purity": {"nmi": 0.0, "nmi_chance": 0.0},
+                              "env_purity": {"nmi": 0.4123, "nmi_chance": 0.0512}},
+    }  # fmt: skip
+    _write_run(runs, "finetune", "modp", 2, _counts(2, 1), mechanism=mech)
+    _write_run(runs, "scratch", "modp-no-aepd-loss", 0, _counts(0, 1), ABLATION_CFG["modp-no-aepd-loss"],
+               mechanism=mech | {"routing_acts": False, "wrong_pair": None})  # fmt: skip
+    _write_run(runs, "scratch", "modp", 0, _counts(0, 2))  # no mechanism: no row
+    data, md, _ = _run_report(tmp_path)
+    assert [(r["mode"], r["method"], r["seed"]) for r in data["mechanism"]] == [
+        ("finetune", "modp", 2), ("scratch", "modp-no-aepd-loss", 0)
+    ]  # fmt: skip
+    lo, hi = wilson_interval(500, 630)
+    learned = f"{500 / 630:.2f} [{lo:.2f}, {hi:.2f}]"
+    assert f"| finetune | modp | 2 | {learned} | " in md
+    row = next(line for line in md.splitlines() if line.startswith("| finetune | modp | 2 |"))
+    assert row.endswith("| acts | 0.00 (0.00) | 0.41 (0.05) |")
+    row = next(line for line in md.splitlines() if line.startswith("| scratch | modp-no-aepd-loss | 0 |"))
+    assert "| — | does nothing |" in row
+    assert data["mechanism"][0]["env_nmi"] == 0.4123 and data["mechanism"][0]["learned"]["successes"] == 500
