@@ -2,7 +2,9 @@
 # A leaderboard over split draws and training seeds (docs/report.md, "Split draws"): for each draw seed N the
 # splits of PROTOCOL drawn with seed N (splits/draws/sN/, committed), then one sweep of every method into
 # OUT/sN; `modp-bench report --runs OUT` pools the draws. Resumable: rerun it and complete runs are skipped.
-#   PROTOCOL=block INTERFACE=shared DRAWS="0 1 2 3 4" SEEDS=0 OUT=results/informative/runs bash scripts/board_sweep.sh
+#   PROTOCOL=block INTERFACE=shared DRAWS="0 1 2 3 4" SEEDS=draw OUT=results/informative/runs bash scripts/board_sweep.sh
+# SEEDS=draw trains draw N with training seed N: under `block` a draw moves only the in-domain split, so the cross
+# groups' runs of two draws at one training seed would be the same experiment twice.
 #   PROTOCOL=paper DRAWS=0 SEEDS=0-2 OUT=results/paper-protocol/runs bash scripts/board_sweep.sh  # no draw: seed 0
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -17,6 +19,8 @@ for draw in $DRAWS; do
   splits="splits/draws/s$draw"
   [ "$PROTOCOL" = paper ] && splits=splits
   [ "$PROTOCOL" = paper ] || "$PY" -m modp_bench make-splits --protocol "$PROTOCOL" --seed "$draw" --out "$splits"
+  seeds="$SEEDS"
+  [ "$SEEDS" = draw ] && seeds="$draw"
   "$PY" -m modp_bench sweep --protocol "$PROTOCOL" --splits "$splits" --groups all --methods "$METHODS" \
-    --seeds "$SEEDS" --workers "$WORKERS" --demos "$DEMOS" --out "$OUT/s$draw" "${set_interface[@]}"
+    --seeds "$seeds" --workers "$WORKERS" --demos "$DEMOS" --out "$OUT/s$draw" "${set_interface[@]}"
 done
