@@ -18,6 +18,8 @@ A method file (docs/training.md, "Method files")::
     data: {val_episodes: 2}
     eval: {episodes: 30, stop_at_success: false, cells: all}
     profiles: {quick: {...any of the above...}, paper: {...}}
+    suites: {metaworld: {train.steps: 500}}  # optional: per suite, dotted keys applied over that suite's recipe
+                                             # and under --set (a suite that pins its own recipe reads them)
 
 Method files are looked up in the folders of ``$MODP_BASELINES`` (``os.pathsep``-separated), then in
 ``baselines/``; ``extends`` follows the same path. Resolution order: the file (after ``extends``) <
@@ -42,7 +44,7 @@ if TYPE_CHECKING:
 #: resolves to it) and a copy in an installed wheel.
 BASELINES_DIR = (Path(__file__).parent / "baselines").resolve()
 #: Keys of a method file that are not part of the resolved config.
-_META = ("profiles", "model_sizes", "extends", "description", "steps_of")
+_META = ("profiles", "model_sizes", "extends", "description", "steps_of", "suites")
 
 
 def method_dirs(baselines: Path | None = None) -> list[Path]:
@@ -125,6 +127,26 @@ def load_method(name: str, baselines: Path | None = None, _chain: tuple[str, ...
     if raw.get("policy") not in known:
         raise BenchError(f"expected one of {', '.join(known)}, got {raw.get('policy')!r}", path, "policy")
     return raw, path
+
+
+def suite_overrides(name: str, suite: str, baselines: Path | None = None) -> dict[str, str]:
+    """The method file's ``suites.<suite>`` section (after ``extends``) as ``--set``-style overrides: dotted keys to
+    their values as text, typed later like any ``--set``. Every suite named must be a known one."""
+    from .suites import SUITES
+
+    raw, path = load_method(name, baselines)
+    sections = raw.get("suites")
+    if sections is None:
+        return {}
+    if not isinstance(sections, dict):
+        raise BenchError(f"expected a mapping of suite -> {{key: value}}, got {sections!r}", path, "suites")
+    for key, sec in sections.items():
+        if key not in SUITES:
+            raise BenchError(f"unknown suite (known: {', '.join(SUITES)})", path, f"suites.{key}")
+        if not isinstance(sec, dict) or not all(isinstance(v, (int, float, str, bool)) for v in sec.values()):
+            raise BenchError("expected a mapping of dotted keys to values", path, f"suites.{key}")
+    own = sections.get(suite) or {}
+    return {str(k): (str(v).lower() if isinstance(v, bool) else str(v)) for k, v in own.items()}
 
 
 def parse_value(text: str, current: Any, file: Path, key: str) -> Any:

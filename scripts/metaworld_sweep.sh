@@ -5,7 +5,10 @@
 #   STAGE=table1   bash scripts/metaworld_sweep.sh  # hpt, modp, hpt-equal-steps: scratch and finetune, seeds 0-2
 #   STAGE=table3   bash scripts/metaworld_sweep.sh  # the three ablations in MODE (default finetune), seeds 0-2
 #   STAGE=fig6     bash scripts/metaworld_sweep.sh  # K and gamma variants in MODE, seed 0
-# then `modp-bench report --suite metaworld`.
+#   STAGE=fromscratch bash scripts/metaworld_sweep.sh  # Table 1 read from scratch: hpt-short + modp-from-short
+#                                                      # against hpt-budget (4000 steps each in all), seeds 0-2
+# then `modp-bench report --suite metaworld` (and --runs results/metaworld/from-scratch/runs --out
+# results/metaworld/from-scratch for the last stage).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 PY="${PYTHON:-.venv/bin/python}"
@@ -13,7 +16,7 @@ RUNS="${RUNS:-results/metaworld/runs}"
 PRETRAIN="${PRETRAIN:-results/metaworld/pretrain}"
 TRUNK="$PRETRAIN/scratch/hpt/seed0/checkpoint.pt"
 MODE="${MODE:-finetune}"
-export MODP_THREADS=1 MODP_BASELINES=baselines/fig6
+export MODP_THREADS=1 MODP_BASELINES=baselines/fig6:baselines/metaworld
 mb() { "$PY" -m modp_bench "$@"; }
 
 one() { # method mode seed
@@ -30,7 +33,7 @@ two_lanes() { # methods modes
   lane "$1" "$2" 1 & b=$!
   wait "$a" && wait "$b"
 }
-case "${STAGE:?set STAGE=pretrain, table1, table3 or fig6}" in
+case "${STAGE:?set STAGE=pretrain, table1, table3, fig6 or fromscratch}" in
   pretrain)
     mb collect --suite metaworld --tasks pretrain --episodes 40 --workers 2
     MODP_THREADS=2 mb run --suite metaworld --method hpt --tasks pretrain --steps 4000 \
@@ -42,5 +45,6 @@ case "${STAGE:?set STAGE=pretrain, table1, table3 or fig6}" in
     lane "modp-k2 modp-k4 modp-k8 modp-k10" "$MODE" 0 & a=$!
     lane "modp-gamma0.01 modp-gamma0.03 modp-gamma0.1 modp-gamma0.2" "$MODE" 0 & b=$!
     wait "$a" && wait "$b" ;;
-  *) echo "STAGE must be pretrain, table1, table3 or fig6" >&2; exit 2 ;;
+  fromscratch) RUNS=results/metaworld/from-scratch/runs; two_lanes "hpt-budget modp-from-short" scratch ;;
+  *) echo "STAGE must be pretrain, table1, table3, fig6 or fromscratch" >&2; exit 2 ;;
 esac

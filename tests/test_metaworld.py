@@ -306,3 +306,27 @@ def test_trunk_pretrained_here_initialises_a_frozen_finetune(tmp_path):
     before = {k: v for k, v in load_checkpoint(trunk)["model"].items() if k.startswith("trunk.")}
     after = load_checkpoint(tmp_path / "runs" / "finetune" / "hpt" / "seed0" / "checkpoint.pt")["model"]
     assert before and all(torch.equal(v, after[k]) for k, v in before.items())
+
+
+def test_a_method_file_s_metaworld_section_goes_over_the_recipe(tmp_path, monkeypatch):
+    from modp_bench.metaworld_suite.run import MetaWorldSuite
+    from modp_bench.pipeline import RunRequest
+    from modp_bench.runtime import REPO_ROOT
+
+    monkeypatch.setenv("MODP_BASELINES", str(REPO_ROOT / "baselines" / "metaworld"))
+
+    def steps(method: str, **kw) -> int:
+        return MetaWorldSuite().resolve(RunRequest(method=method, **kw))[0].train.steps
+
+    assert (steps("hpt-short"), steps("modp-from-short"), steps("hpt-budget"), steps("hpt")) == (500, 3500, 4000, 2000)
+    assert steps("hpt-short", overrides={"train.steps": "7"}) == 7 and steps("hpt-short", steps=9) == 9
+    bad = tmp_path / "hpt-bad.yaml"
+    bad.write_text("method: hpt-bad\nextends: hpt\nsuites:\n  metaworlds: {train.steps: 5}\n")
+    monkeypatch.setenv("MODP_BASELINES", str(tmp_path))
+    with pytest.raises(BenchError) as exc:
+        steps("hpt-bad")
+    assert exc.value.field == "suites.metaworlds" and str(bad) in str(exc.value)
+    bad.write_text("method: hpt-bad\nextends: hpt\nsuites:\n  metaworld: {train.stepz: 5}\n")
+    with pytest.raises(BenchError) as exc:
+        steps("hpt-bad")
+    assert "train.stepz" in str(exc.value)

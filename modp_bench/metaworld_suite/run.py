@@ -33,7 +33,7 @@ from rich.console import Console
 from ..config import RunConfig, bounded, load_section
 from ..errors import BenchError
 from ..grid.config import load_yaml
-from ..methods import check_config, resolve_method
+from ..methods import check_config, resolve_method, suite_overrides
 from ..pipeline import RunPlan, RunRequest, check_init, metrics_tail, resolve_device
 from ..run_folder import CONFIG
 from .collect import DEFAULT_OUT as DEFAULT_DEMOS
@@ -101,7 +101,8 @@ class MetaWorldSuite:
     default_runs = DEFAULT_RUNS
 
     def resolve(self, request: RunRequest) -> tuple[RunConfig, Path]:
-        """The method under MetaWorld's recipe (:data:`MW_OVERRIDES`, then the user's ``--set``, which win); the
+        """The method under MetaWorld's recipe (:data:`MW_OVERRIDES`, then the method file's ``suites.metaworld``,
+        then the user's ``--set``, which win); the
         grid's observation interface dropped (MetaWorld's one robot splits its own state) and the evaluation
         section MetaWorld's own (``--set eval.max_steps=N`` is its limit)."""
         user = dict(request.overrides)
@@ -109,7 +110,9 @@ class MetaWorldSuite:
         recipe = dict(MW_OVERRIDES.get(request.profile, {}))
         own_model = resolve_method(request.method, request.profile)[0].get("model") or {}
         recipe = {k: v for k, v in recipe.items() if not k.startswith("model.") or k[len("model.") :] in own_model}
-        merged = {**recipe, **user}  # the model keys are HPT's: another policy (the MLP, a plugin) keeps its own
+        # the model keys are HPT's: another policy (the MLP, a plugin) keeps its own; the method file's own
+        # ``suites.metaworld`` section goes over the recipe, the user's --set over both
+        merged = {**recipe, **suite_overrides(request.method, "metaworld"), **user}
         if request.steps is not None:
             merged.pop("train.steps", None)
         raw, path = resolve_method(request.method, request.profile, request.steps, request.episodes, merged)
