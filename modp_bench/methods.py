@@ -45,6 +45,9 @@ if TYPE_CHECKING:
 BASELINES_DIR = (Path(__file__).parent / "baselines").resolve()
 #: Keys of a method file that are not part of the resolved config.
 _META = ("profiles", "model_sizes", "extends", "description", "steps_of", "suites")
+#: The suites a method file's ``suites:`` section may name (``suites.SUITES``; kept here, as suites imports the
+#: adapters that import this module).
+SUITE_SECTIONS = ("grid", "metaworld")
 
 
 def method_dirs(baselines: Path | None = None) -> list[Path]:
@@ -132,8 +135,6 @@ def load_method(name: str, baselines: Path | None = None, _chain: tuple[str, ...
 def suite_overrides(name: str, suite: str, baselines: Path | None = None) -> dict[str, str]:
     """The method file's ``suites.<suite>`` section (after ``extends``) as ``--set``-style overrides: dotted keys to
     their values as text, typed later like any ``--set``. Every suite named must be a known one."""
-    from .suites import SUITES
-
     raw, path = load_method(name, baselines)
     sections = raw.get("suites")
     if sections is None:
@@ -141,8 +142,8 @@ def suite_overrides(name: str, suite: str, baselines: Path | None = None) -> dic
     if not isinstance(sections, dict):
         raise BenchError(f"expected a mapping of suite -> {{key: value}}, got {sections!r}", path, "suites")
     for key, sec in sections.items():
-        if key not in SUITES:
-            raise BenchError(f"unknown suite (known: {', '.join(SUITES)})", path, f"suites.{key}")
+        if key not in SUITE_SECTIONS:
+            raise BenchError(f"unknown suite (known: {', '.join(SUITE_SECTIONS)})", path, f"suites.{key}")
         if not isinstance(sec, dict) or not all(isinstance(v, (int, float, str, bool)) for v in sec.values()):
             raise BenchError("expected a mapping of dotted keys to values", path, f"suites.{key}")
     own = sections.get(suite) or {}

@@ -330,3 +330,10 @@ def test_a_method_file_s_metaworld_section_goes_over_the_recipe(tmp_path, monkey
     with pytest.raises(BenchError) as exc:
         steps("hpt-bad")
     assert "train.stepz" in str(exc.value)
+
+
+def test_method_files_name_the_suites_there_are():
+    from modp_bench.methods import SUITE_SECTIONS
+    from modp_bench.suites import SUITES
+
+    assert SUITE_SECTIONS == SUITES
