@@ -15,9 +15,9 @@ Backends
                ``pip install modp-bench[ray]``.
 
 Order: a method whose YAML names a ``base_method`` (MoDP and its ablations start from pi_base, the HPT model of
-the same group and seed) waits for that run of its (group, seed) when it is part of the same sweep; if the base
-run fails, the dependent run is not started and counts as failed. Runs are queued seed-major (every group's seed 0
-first), so a sweep cut short still leaves complete seeds.
+the same group and seed) waits for that run of its (group, seed); a base method the sweep does not list is added
+to it. If the base run fails, the dependent run is not started and counts as failed. Runs are queued seed-major
+(every group's seed 0 first), so a sweep cut short still leaves complete seeds.
 """
 
 from __future__ import annotations
@@ -321,6 +321,19 @@ def check_methods(
     return out
 
 
+def with_base_methods(methods: Sequence[str]) -> list[str]:
+    """``methods`` with every base method they build on that is not listed (and its own base, and so on) added in
+    front: its run is needed first, and two runs building on it must not both start it."""
+    added: list[str] = []
+    for m in methods:
+        chain, base = [], base_method(m)
+        while base and base not in methods and base not in added and base not in chain:
+            chain.append(base)
+            base = base_method(base)
+        added = chain[::-1] + added
+    return [*added, *methods]
+
+
 def plan(
     protocol: str,
     groups: Sequence[str],
@@ -345,6 +358,7 @@ def plan(
         for option, value in (("--grid", grid_path), ("--splits", splits_dir), ("--demos", demos))
         if value is not None and not (option == "--splits" and Path(value) == Path("splits"))
     )
+    methods = with_base_methods(methods)
     bases = {m: base_method(m) for m in methods}
     on_test = {m for m in methods if trains_on_test(m)}
     cells_of: dict[str, frozenset | None] = {}

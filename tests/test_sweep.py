@@ -382,3 +382,16 @@ def test_plan_has_the_oracle_of_later_groups_wait_for_the_first_one_s_training(t
             dep = deps[("oracle", g, seed)]
             assert dep is not None and (dep.spec.group, dep.spec.seed) == ("in-domain", seed)
             assert deps[("hpt", g, seed)] is None
+
+
+def test_plan_adds_the_base_run_that_two_listed_methods_build_on(tmp_path: Path, monkeypatch):
+    """modp and an ablation both build on hpt: without hpt listed, the sweep runs it first and both wait for it
+    (two runs starting the same base run would race for its folder)."""
+    from modp_bench.runtime import REPO_ROOT
+
+    monkeypatch.chdir(REPO_ROOT)
+    methods = ["modp", "modp-no-aepd-loss"]
+    jobs = sw.plan("canonical", ["cross-agent"], methods, [0], "quick", 30, tmp_path, {}, sw.run_argv)
+    assert [j.spec.method for j in jobs] == ["hpt", "modp", "modp-no-aepd-loss"]
+    assert all(j.depends_on is jobs[0] for j in jobs[1:])
+    assert sw.with_base_methods(["hpt", "modp"]) == ["hpt", "modp"]
