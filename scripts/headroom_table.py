@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import json
 from pathlib import Path
 
@@ -29,6 +30,7 @@ LOW, HIGH, ORACLE_BAR = 0.15, 0.85, 0.9
 MIN_HEADROOM = 0.3
 
 
+@functools.cache
 def same_split_as_canonical(protocol: str, group: str) -> bool:
     """Whether ``protocol``'s seed-0 split of ``group`` has canonical's training and test cells (then the
     canonical run is that experiment, and the table reads it)."""
