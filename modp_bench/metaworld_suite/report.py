@@ -40,6 +40,9 @@ from ..report.render import (
     format_estimate,
     json_text,
     new_figure,
+    nmi_text,
+    routing_text,
+    routing_verdict,
     table_markdown,
     table_rich,
     write_files,
@@ -575,29 +578,14 @@ def mechanism_rows(runs: list[RunRecord]) -> list[dict[str, Any]]:
     return out
 
 
-def _number(x: Any) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-
-
-def _nmi(value: Any, chance: Any) -> str:
-    if not _number(value):
-        return MISSING
-    return f"{value:.2f}" + (f" ({chance:.2f})" if _number(chance) else "")
-
-
 def mechanism_table(rows: list[dict[str, Any]]) -> Table:
     """MoDP's mechanism check per MetaWorld run (as the grid's, :func:`modp_bench.report.grid.mechanism_table`)."""
 
-    def est(v: dict | None) -> str:
-        return MISSING if not v else f"{v['success']:.2f} [{v['ci95'][0]:.2f}, {v['ci95'][1]:.2f}]"
-
     out = []
     for r in rows:
-        acts = r["routing_acts"]
-        verdict = MISSING if acts is None else ("acts" if acts else "does nothing")
-        routings = [est(r[name]) for name in ("learned", "uniform", "wrong_pair")]
-        nmis = [_nmi(r[f"{part}_nmi"], r[f"{part}_nmi_chance"]) for part in ("agent", "env")]
-        out.append([r["mode"], r["method"], str(r["seed"]), *routings, verdict, *nmis])
+        routings = [routing_text(r[name]) for name in ("learned", "uniform", "wrong_pair")]
+        nmis = [nmi_text(r[f"{part}_nmi"], r[f"{part}_nmi_chance"]) for part in ("agent", "env")]
+        out.append([r["mode"], r["method"], str(r["seed"]), *routings, routing_verdict(r["routing_acts"]), *nmis])
     notes = [
         "Success over all evaluation episodes of the run's tasks under each routing (Wilson 95% interval): the "
         "learned routing, uniform routing over all prototype pairs, and another training task's routing (wrong "

@@ -22,6 +22,9 @@ from .render import (
     csv_text,
     format_estimate,
     json_text,
+    nmi_text,
+    routing_text,
+    routing_verdict,
     table_markdown,
     table_rich,
     write_files,
@@ -220,10 +223,7 @@ STATS_TEXT = (
 
 def _nmi_text(diag: Mapping[str, Any] | None, key: str) -> str:
     p = (diag or {}).get(key) or {}
-    if "nmi" not in p:
-        return MISSING
-    chance = p.get("nmi_chance")
-    return f"{p['nmi']:.2f}" + (f" ({chance:.2f})" if isinstance(chance, (int, float)) else "")
+    return nmi_text(p.get("nmi"), p.get("nmi_chance"))
 
 
 def mechanism_table(protocol: str, blocks: Sequence[Block]) -> Table | None:
@@ -236,23 +236,16 @@ def mechanism_table(protocol: str, blocks: Sequence[Block]) -> Table | None:
             m = r.mechanism
             if not m:
                 continue
-
-            def est(name: str, m=m) -> str:
-                v = m.get(name) or {}
-                return f"{v['success']:.2f} [{v['ci95'][0]:.2f}, {v['ci95'][1]:.2f}]" if "ci95" in v else MISSING
-
-            acts = m.get("routing_acts")
-            verdict = MISSING if acts is None else ("acts" if acts else "does nothing")
             diag = m.get("diagnostics_train")
             rows.append(
                 [
                     GROUP_TITLES.get(b.group, b.group),
                     r.method,
                     str(r.seed),
-                    est("learned"),
-                    est("uniform"),
-                    est("wrong_pair"),
-                    verdict,
+                    routing_text(m.get("learned")),
+                    routing_text(m.get("uniform")),
+                    routing_text(m.get("wrong_pair")),
+                    routing_verdict(m.get("routing_acts")),
                     _nmi_text(diag, "agent_purity"),
                     _nmi_text(diag, "env_purity"),
                 ]

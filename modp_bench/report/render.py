@@ -45,6 +45,30 @@ def format_estimate(est: Estimate | None, digits: int = 2) -> str:
     return f"{est.value:.{digits}f} [{est.low:.{digits}f}, {est.high:.{digits}f}]"
 
 
+def routing_text(entry: Mapping[str, Any] | None) -> str:
+    """One routing of MoDP's mechanism check (metrics.json ``mechanism.<routing>``): ``0.61 [0.54, 0.68]``."""
+    if not isinstance(entry, Mapping) or "ci95" not in entry:
+        return MISSING
+    low, high = entry["ci95"]
+    return f"{entry['success']:.2f} [{low:.2f}, {high:.2f}]"
+
+
+def routing_verdict(acts: bool | None) -> str:
+    """``acts`` / ``does nothing`` from the mechanism check's ``routing_acts``; ``—`` where it was not run."""
+    return MISSING if acts is None else ("acts" if acts else "does nothing")
+
+
+def nmi_text(value: Any, chance: Any) -> str:
+    """A prototype NMI beside its chance level: ``0.18 (0.01)``."""
+    if not _finite(value):
+        return MISSING
+    return f"{value:.2f}" + (f" ({chance:.2f})" if _finite(chance) else "")
+
+
+def _finite(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and bool(np.isfinite(x))
+
+
 def table_markdown(table: Table) -> str:
     """A GitHub-flavoured Markdown table with its title (bold; none if empty) and notes (a bullet list)."""
 
