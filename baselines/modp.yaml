@@ -16,7 +16,8 @@ train:
 modp:
   num_prototypes: 6        # K_alpha = K_eps (Sec. 5.1); 36 policy prototypes
   proto_dim: 64            # d_alpha = d_eps (Sec. 5.1)
-  embedding: mean          # x = mean of all stem tokens | agent_env_mean (agent mean (+) env mean)
+  embedding: agent_env_mean  # x = agent-token mean (+) env-token mean | mean (of all stem tokens); chosen on
+                             # selection episodes (results/modp-selection/shared/modp_selection.md)
   encoder_hidden: 256      # two-layer ReLU heads f_alpha, f_eps
   aepd_loss: true          # Table 3 "L_AEPD"
   lambda_aepd: 1.0         # L = L_P + lambda_aepd * L_AEPD

@@ -12,18 +12,12 @@ import pytest
 from golden import GOLDEN, METHODS, method_args, metrics_of
 from helpers import collect_tiny, run_args, run_cli
 
-#: What metrics.json holds beyond the golden runs' keys: MoDP's mechanism check and the chance levels beside
-#: its prototype diagnostics.
-NEW_KEYS = {"mechanism", "nmi_chance", "purity_chance", "agent_prototypes_vs_env_nmi_chance",
-            "env_prototypes_vs_agent_nmi_chance"}  # fmt: skip
-
 
 def _close(a, b, where: str = "") -> None:
     """``a`` (now) equals ``b`` (golden), floats to 1e-6 relative (the same code and inputs; a last-digit
-    difference of another BLAS); ``a`` may hold the keys of :data:`NEW_KEYS` besides."""
+    difference of another BLAS), with the same keys."""
     if isinstance(a, dict) and isinstance(b, dict):
-        extra = set(a) - set(b) - NEW_KEYS
-        assert not extra and set(b) <= set(a), f"{where}: keys {sorted(a)} != {sorted(b)}"
+        assert set(a) == set(b), f"{where}: keys {sorted(a)} != {sorted(b)}"
         for k in b:
             _close(a[k], b[k], f"{where}.{k}")
     elif isinstance(a, list) and isinstance(b, list):
