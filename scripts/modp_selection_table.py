@@ -62,9 +62,12 @@ def fmt(x: float | None, spec: str = ".2f") -> str:
 def setting_row(root: Path, method: str) -> dict:
     runs = {g: load(root, g, method) for g in GROUPS}
     row: dict = {"method": method, "change": SETTINGS[method], "complete": all(runs.values())}
-    per: dict[str, list] = {k: [] for k in ("agent", "env", "agent_chance", "env_chance", "mass", "entropy", "success")}
+    per: dict[str, list] = {
+        k: [] for k in ("agent", "env", "agent_chance", "env_chance", "mass", "entropy", "success", "uniform")
+    }
     acts = []
-    for m in runs.values():
+    for g, m in runs.items():
+        row[g] = None if m is None else m.get("avg_success_once")
         if m is None:
             continue
         mech = m.get("mechanism") or {}
@@ -76,6 +79,7 @@ def setting_row(root: Path, method: str) -> dict:
         ent = d.get("mean_normalised_entropy") or {}
         per["entropy"].append(mean([ent.get("agent"), ent.get("env")]))
         per["success"].append(m.get("avg_success_once"))
+        per["uniform"].append((mech.get("uniform") or {}).get("success"))
         acts.append(mech.get("routing_acts"))
     row.update({k: mean(v) for k, v in per.items()})
     row["acts"] = f"{sum(a is True for a in acts)}/{len(acts)}"
@@ -94,16 +98,26 @@ def settings_table(root: Path) -> tuple[list[str], list[dict]]:
     rows = [setting_row(root, m) for m in SETTINGS]
     lines = [
         "| setting | agent NMI (chance) | env NMI (chance) | kept-pair mass | routing entropy | learned beats "
-        "uniform | selection success | qualifies |",
-        "|---|---|---|---:|---:|---|---:|---|",
+        "uniform | selection success | cross-agent | cross-env | uniform routing | qualifies |",
+        "|---|---|---|---:|---:|---|---:|---:|---:|---:|---|",
     ]
     for r in rows:
         done = "" if r["complete"] else " (incomplete)"
         lines.append(
             f"| {r['change']}{done} | {fmt(r['agent'])} ({fmt(r['agent_chance'])}) | {fmt(r['env'])} "
             f"({fmt(r['env_chance'])}) | {fmt(r['mass'])} | {fmt(r['entropy'])} | {r['acts']} | "
-            f"{fmt(r['success'])} | {'yes' if r['qualifies'] else 'no'} |"
+            f"{fmt(r['success'])} | {fmt(r['cross-agent'])} | {fmt(r['cross-env'])} | {fmt(r['uniform'])} | "
+            f"{'yes' if r['qualifies'] else 'no'} |"
         )
+    base = {g: load(root, g, "hpt") for g in GROUPS}
+    per_group = [None if m is None else m.get("avg_success_once") for m in base.values()]
+    lines.append(
+        f"| π_base (the hpt run MoDP starts from; no MoDP) | | | | | | {fmt(mean(per_group))} | "
+        f"{' | '.join(fmt(x) for x in per_group)} | | |"
+    )
+    lines += ["", "Success: the held-out cells' selection success under the learned routing (uniform routing: "
+              "under uniform weights over all prototype pairs), means over the runs of the two groups; "
+              "30 episodes per cell."]  # fmt: skip
     complete = [r for r in rows if r["complete"]]
     lines.append("")
     if len(complete) < len(rows):
@@ -174,12 +188,18 @@ def main() -> None:
     if sroot.is_dir():
         lines, rows = settings_table(sroot)
         parts += ["## Settings (1000 fine-tuning steps)\n", "\n".join(lines), ""]
+        csv_rows += [["stage", "method", "agent_nmi", "agent_nmi_chance", "env_nmi", "env_nmi_chance", "route_mass",
+                      "routing_entropy", "success", "success_cross_agent", "success_cross_env", "success_uniform",
+                      "qualifies"]]  # fmt: skip
         csv_rows += [["settings", r["method"], r["agent"], r["agent_chance"], r["env"], r["env_chance"], r["mass"],
-                      r["entropy"], r["success"], r["qualifies"]] for r in rows]  # fmt: skip
+                      r["entropy"], r["success"], r["cross-agent"], r["cross-env"], r["uniform"], r["qualifies"]]
+                     for r in rows]  # fmt: skip
     lroot = args.runs / "length" / args.interface / args.protocol
     if lroot.is_dir():
         lines, rows = length_table(lroot)
         parts += ["## Length (the chosen setting)\n", "\n".join(lines), ""]
+        csv_rows += [["stage", "steps", "modp_success", "control_success", "modp_val_action_loss",
+                      "control_val_action_loss"]]  # fmt: skip
         csv_rows += [["length", r["steps"], r["modp"], r["control"], r["modp_val"], r["control_val"]] for r in rows]
     out = args.runs / args.interface
     out.mkdir(parents=True, exist_ok=True)
