@@ -19,7 +19,7 @@ from rich.console import Console
 from test_committed_leaderboard import CSV_PROVENANCE, MD_PROVENANCE, json_body, without
 
 from modp_bench.errors import BenchError
-from modp_bench.metaworld_suite.report import FIG6_FIELDS, report_metaworld
+from modp_bench.metaworld_suite.report import FIG6_FIELDS, modp_defaults, report_metaworld
 from modp_bench.metaworld_suite.tasks import MT21
 from modp_bench.report.paper import TABLE3_ROWS
 from modp_bench.stats import run_bootstrap_mean, wilson_interval
@@ -119,7 +119,7 @@ def _write_run(
 ) -> Path:
     """A complete run folder ``root/<mode>/<method>/seed<k>/`` from the committed HPT (or, for a MoDP-policy
     method, MoDP) run: ``successes[i]`` of 30 episodes on Table 1's i-th task; ``cfg`` merged into config.yaml
-    (``modp:`` key by key)."""
+    (``modp:`` key by key, over baselines/modp.yaml's setting)."""
     cfg = dict(cfg or {})
     policy = cfg.get("policy", "modp" if method.startswith("modp") else "hpt")
     src = REPO / RUNS / "scratch" / ("modp" if policy == "modp" else "hpt") / "seed0"
@@ -137,8 +137,8 @@ def _write_run(
     c = yaml.safe_load((src / "config.yaml").read_text())
     modp = cfg.pop("modp", {})
     c |= {"method": method, "mode": mode, "seed": seed, "policy": policy, **cfg}
-    if modp:
-        c["modp"] = {**c["modp"], **modp}
+    if policy == "modp":
+        c["modp"] = {**c["modp"], **modp_defaults(), **modp}
     (d / "config.yaml").write_text(yaml.safe_dump(c, sort_keys=False))
     return d
 
