@@ -66,6 +66,18 @@ def test_committed_splits_regenerate_byte_identically(tmp_path: Path, protocol: 
         assert (tmp_path / protocol / name).read_bytes() == (SPLITS / protocol / name).read_bytes(), name
 
 
+@pytest.mark.parametrize("draw", sorted(p.name for p in (SPLITS / "draws").iterdir()))
+def test_committed_split_draws_regenerate_byte_identically(tmp_path: Path, draw: str) -> None:
+    """splits/draws/sN/<protocol>/ (the leaderboards' split draws, scripts/board_sweep.sh) is make-splits --seed N."""
+    for folder in sorted((SPLITS / "draws" / draw).iterdir()):
+        res = cli("make-splits", "--protocol", folder.name, "--seed", draw[1:], "--out", tmp_path)
+        assert res.exit_code == 0, res.output
+        made = sorted(p.name for p in (tmp_path / folder.name).iterdir())
+        assert made == sorted(p.name for p in folder.iterdir()), folder
+        for name in made:
+            assert (tmp_path / folder.name / name).read_bytes() == (folder / name).read_bytes(), folder / name
+
+
 def test_rerun_unchanged_refuse_then_force(tmp_path: Path) -> None:
     assert cli("make-splits", "--out", tmp_path).exit_code == 0
     first = tmp_path / "canonical" / "in-domain.yaml"
