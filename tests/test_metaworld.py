@@ -330,6 +330,18 @@ def test_a_method_file_s_metaworld_section_goes_over_the_recipe(tmp_path, monkey
     with pytest.raises(BenchError) as exc:
         steps("hpt-bad")
     assert "train.stepz" in str(exc.value)
+    # steps_of counts the grid's steps: a target (or its base run) with MetaWorld steps of its own is refused
+    bad.write_text("method: hpt-bad\nextends: hpt\nsuites:\n  metaworld: {train.steps: 5}\n")
+    ctl = tmp_path / "hpt-ctl.yaml"
+    ctl.write_text("method: hpt-ctl\nextends: hpt-equal-steps\nsteps_of: hpt-bad\n")
+    with pytest.raises(BenchError) as exc:
+        steps("hpt-ctl")
+    assert exc.value.field == "steps_of" and str(ctl) in str(exc.value) and "'hpt-bad'" in str(exc.value)
+    (tmp_path / "modp-on-bad.yaml").write_text("method: modp-on-bad\nextends: modp\nbase_method: hpt-bad\n")
+    ctl.write_text("method: hpt-ctl\nextends: hpt-equal-steps\nbase_method: hpt-bad\nsteps_of: modp-on-bad\n")
+    with pytest.raises(BenchError) as exc:
+        steps("hpt-ctl")
+    assert exc.value.field == "steps_of" and "'hpt-bad'" in str(exc.value)
 
 
 def test_method_files_name_the_suites_there_are():
@@ -337,3 +349,9 @@ def test_method_files_name_the_suites_there_are():
     from modp_bench.suites import SUITES
 
     assert SUITE_SECTIONS == SUITES
+
+
+def test_a_policy_that_trains_nothing_is_refused_before_any_work(tmp_path):
+    r = run_cli("run", "--suite", "metaworld", "--method", "expert", "--out", str(tmp_path / "runs"), cwd=tmp_path)
+    assert r.returncode == 2 and "expert.yaml: policy: MetaWorld runs trained policies only" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "runs").exists()
