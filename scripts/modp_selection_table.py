@@ -156,8 +156,9 @@ def length_table(root: Path) -> tuple[list[str], list[dict]]:
     ]
     for r in rows:
         diff = None if r["modp"] is None or r["control"] is None else r["modp"] - r["control"]
+        done = "" if r["modp_complete"] and r["control_complete"] else " (incomplete)"
         lines.append(
-            f"| {r['steps']} | {fmt(r['modp'])} | {fmt(r['control'])} | {fmt(diff, '+.2f')} | "
+            f"| {r['steps']}{done} | {fmt(r['modp'])} | {fmt(r['control'])} | {fmt(diff, '+.2f')} | "
             f"{fmt(r['modp_val'], '.4f')} | {fmt(r['control_val'], '.4f')} |"
         )
     lines.append("")
