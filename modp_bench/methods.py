@@ -150,6 +150,25 @@ def suite_overrides(name: str, suite: str, baselines: Path | None = None) -> dic
     return {str(k): (str(v).lower() if isinstance(v, bool) else str(v)) for k, v in own.items()}
 
 
+def check_steps_of_in_suite(name: str, suite: str) -> None:
+    """``steps_of: OTHER`` counts OTHER's steps (and its ``base_method`` chain's) as the grid resolves them, not
+    their ``suites.<suite>`` sections: where one of them sets ``train.steps`` there, the count would be wrong, so
+    the method is refused in that suite."""
+    raw, path = load_method(name)
+    other = raw.get("steps_of")
+    seen: set[str] = set()
+    while isinstance(other, str) and other not in seen:
+        seen.add(other)
+        if "train.steps" in suite_overrides(other, suite):
+            raise BenchError(
+                f"{other!r} sets train.steps in its suites.{suite} section, which steps_of does not count; "
+                f"give this method its {suite} steps in its own suites.{suite} section",
+                path,
+                "steps_of",
+            )
+        other = load_method(other)[0].get("base_method")
+
+
 def parse_value(text: str, current: Any, file: Path, key: str) -> Any:
     """``text`` typed like ``current`` (the value the YAML already has at ``key``)."""
     try:

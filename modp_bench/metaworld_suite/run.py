@@ -33,7 +33,7 @@ from rich.console import Console
 from ..config import RunConfig, bounded, load_section
 from ..errors import BenchError
 from ..grid.config import load_yaml
-from ..methods import check_config, load_method, resolve_method, suite_overrides
+from ..methods import check_config, check_steps_of_in_suite, resolve_method, suite_overrides
 from ..pipeline import RunPlan, RunRequest, check_init, metrics_tail, resolve_device
 from ..policies import get_policy_spec
 from ..run_folder import CONFIG
@@ -93,25 +93,6 @@ def _load_episodes(demos: Path, tasks: list[str]) -> dict[tuple[str, str], list]
     return {(AGENT_ID, t): load_task_episodes(demos, t) for t in tasks}
 
 
-def _check_steps_of(method: str) -> None:
-    """``steps_of: OTHER`` counts OTHER's steps (and its ``base_method`` chain's) as the grid resolves them, not
-    their ``suites.metaworld`` sections: where one of them sets ``train.steps`` there, the count would be wrong,
-    so the run stops before it starts."""
-    raw, path = load_method(method)
-    other = raw.get("steps_of")
-    seen: set[str] = set()
-    while isinstance(other, str) and other not in seen:
-        seen.add(other)
-        if "train.steps" in suite_overrides(other, "metaworld"):
-            raise BenchError(
-                f"{other!r} sets train.steps in its suites.metaworld section, which steps_of does not count; "
-                "give this method its MetaWorld steps in its own suites.metaworld section",
-                path,
-                "steps_of",
-            )
-        other = load_method(other)[0].get("base_method")
-
-
 class MetaWorldSuite:
     """MetaWorld's tasks as a :class:`~modp_bench.pipeline.Suite`: one multi-task policy trained and evaluated
     on the same tasks (``--tasks``); ``--init`` selects the finetune mode."""
@@ -133,12 +114,12 @@ class MetaWorldSuite:
             raise BenchError(
                 f"MetaWorld runs trained policies only, and {own.get('policy')!r} trains none", own_path, "policy"
             )
+        check_steps_of_in_suite(request.method, "metaworld")
         own_model = own.get("model") or {}
         recipe = {k: v for k, v in recipe.items() if not k.startswith("model.") or k[len("model.") :] in own_model}
         # the model keys are HPT's: another policy (the MLP, a plugin) keeps its own; the method file's own
         # ``suites.metaworld`` section goes over the recipe, the user's --set over both
         merged = {**recipe, **suite_overrides(request.method, "metaworld"), **user}
-        _check_steps_of(request.method)
         if request.steps is not None:
             merged.pop("train.steps", None)
         raw, path = resolve_method(request.method, request.profile, request.steps, request.episodes, merged)
