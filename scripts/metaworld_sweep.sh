@@ -6,7 +6,7 @@
 #   STAGE=table3   bash scripts/metaworld_sweep.sh  # the three ablations in MODE (default finetune), seeds 0-2
 #   STAGE=fig6     bash scripts/metaworld_sweep.sh  # K and gamma variants in MODE, seed 0
 #   STAGE=fromscratch bash scripts/metaworld_sweep.sh  # Table 1 read from scratch: hpt-short + modp-from-short
-#                                                      # against hpt-budget (4000 steps each in all), seeds 0-2
+#                        # against hpt-short + hpt-from-short and hpt-budget (4000 steps each in all), seeds 0-2
 # then `modp-bench report --suite metaworld` (and --runs results/metaworld/from-scratch/runs --out
 # results/metaworld/from-scratch for the last stage).
 set -euo pipefail
@@ -45,6 +45,6 @@ case "${STAGE:?set STAGE=pretrain, table1, table3, fig6 or fromscratch}" in
     lane "modp-k2 modp-k4 modp-k8 modp-k10" "$MODE" 0 & a=$!
     lane "modp-gamma0.01 modp-gamma0.03 modp-gamma0.1 modp-gamma0.2" "$MODE" 0 & b=$!
     wait "$a" && wait "$b" ;;
-  fromscratch) RUNS=results/metaworld/from-scratch/runs; two_lanes "hpt-budget modp-from-short" scratch ;;
+  fromscratch) RUNS=results/metaworld/from-scratch/runs; two_lanes "hpt-budget modp-from-short hpt-from-short" scratch ;;
   *) echo "STAGE must be pretrain, table1, table3, fig6 or fromscratch" >&2; exit 2 ;;
 esac

@@ -319,6 +319,7 @@ def test_a_method_file_s_metaworld_section_goes_over_the_recipe(tmp_path, monkey
         return MetaWorldSuite().resolve(RunRequest(method=method, **kw))[0].train.steps
 
     assert (steps("hpt-short"), steps("modp-from-short"), steps("hpt-budget"), steps("hpt")) == (500, 3500, 4000, 2000)
+    assert steps("hpt-from-short") == 3500  # the paired control of modp-from-short: its steps on the same base
     assert steps("hpt-short", overrides={"train.steps": "7"}) == 7 and steps("hpt-short", steps=9) == 9
     bad = tmp_path / "hpt-bad.yaml"
     bad.write_text("method: hpt-bad\nextends: hpt\nsuites:\n  metaworlds: {train.steps: 5}\n")

@@ -210,6 +210,26 @@ def test_seeds_pooled_and_paired_differences_by_hand(tmp_path: Path) -> None:
     assert t1["seed_list"] == "0 1 2" and t1["seeds"] == "3"
 
 
+def test_from_scratch_pairs_appear_only_with_modp_from_short(tmp_path: Path) -> None:
+    runs = tmp_path / "runs"
+    _write_run(runs, "scratch", "hpt-budget", 0, _counts(0, 3))
+    data, md, _ = _run_report(tmp_path)
+    assert {p["method"] for p in data["paired"]} == {"modp"}  # no modp-from-short run: only the main pairs
+    short = {s: _counts(s, 11) for s in (0, 1)}
+    ctl = {s: _counts(s, 6) for s in (0, 1)}
+    for s in (0, 1):
+        _write_run(runs, "scratch", "modp-from-short", s, short[s])
+        _write_run(runs, "scratch", "hpt-from-short", s, ctl[s])
+    data, md, _ = _run_report(tmp_path)
+    paired = {(p["mode"], p["method"], p["baseline"]): p for p in data["paired"]}
+    p = paired[("scratch", "modp-from-short", "hpt-from-short")]
+    diffs = [_avg(short[s]) - _avg(ctl[s]) for s in (0, 1)]
+    assert p["seeds"] == [0, 1] and p["value"] == pytest.approx(np.mean(diffs))
+    budget = paired[("scratch", "modp-from-short", "hpt-budget")]
+    assert budget["seeds"] == [0] and budget["value"] == pytest.approx(_avg(short[0]) - _avg(_counts(0, 3)))
+    assert "HPT continued from hpt-short (`hpt-from-short`) | 2 (0,1) |" in md and "hpt-from-short is that" in md
+
+
 def _torch_file(path: Path, ours: bool) -> Path:
     import torch
 

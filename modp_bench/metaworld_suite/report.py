@@ -55,7 +55,16 @@ from .tasks import MT21, PAPER_AVERAGE, PAPER_COLUMNS, V3_TO_PAPER, paper_value
 DEFAULT_RUNS = Path("results/metaworld/runs")  # under the current folder (docs/architecture.md)
 DEFAULT_OUT = Path("results/metaworld")
 MODES = ("finetune", "scratch")
-METHOD_LABEL = {"hpt": "HPT", "modp": "MoDP", "mlp": "MLP", "hpt-equal-steps": "HPT at MoDP's total steps"}
+METHOD_LABEL = {
+    "hpt": "HPT",
+    "modp": "MoDP",
+    "mlp": "MLP",
+    "hpt-equal-steps": "HPT at MoDP's total steps",
+    "hpt-from-short": "HPT continued from hpt-short",
+    "hpt-budget": "HPT at the whole budget",
+}
+#: Methods whose label is followed by their name (labels that describe a control).
+NAMED_CONTROLS = ("hpt-equal-steps", "hpt-from-short", "hpt-budget")
 # Fig. 3's colours: MoDP red, HPT green.
 METHOD_COLOR = {"hpt": "tab:green", "modp": "tab:red"}
 ONE_SEED = "wilson 95% over all episodes (one seed)"
@@ -63,6 +72,8 @@ PRETRAINED_HERE = "trunk pretrained here"
 PAPER_TRUNK = "HPT-Base trunk"  # the paper's finetune columns start from HPT's own pretrained trunk
 #: The paired differences beside Table 1: (method, baseline).
 PAIRED = (("modp", "hpt-equal-steps"), ("modp", "hpt"))
+#: Those of the from-scratch reading (one budget, a short pi_base), listed when modp-from-short has runs.
+FROM_SHORT_PAIRED = (("modp-from-short", "hpt-from-short"), ("modp-from-short", "hpt-budget"))
 ONE_PAIR = "one seed: no interval"
 PAIRED_INTERVAL = f"seed bootstrap 95% ({BOOTSTRAP_RESAMPLES} resamples of the paired seeds)"
 #: Fig. 6's panels: panel -> the modp.* key on its x axis, its file, its axis label.
@@ -287,13 +298,15 @@ def _rel(path: str | Path) -> str:
 
 
 def paired_differences(runs: list[RunRecord]) -> list[dict[str, Any]]:
-    """Per mode and pair of :data:`PAIRED`: the mean over the seeds both methods ran of (the method's average over
-    the tasks both runs evaluated − the baseline's), with a seed-bootstrap 95% interval over those paired seeds
-    (:func:`modp_bench.stats.run_bootstrap_mean`, as the grid's paired differences; none with one seed)."""
+    """Per mode and pair of :data:`PAIRED` (and :data:`FROM_SHORT_PAIRED` when modp-from-short ran): the mean
+    over the seeds both methods ran of (the method's average over the tasks both runs evaluated − the baseline's),
+    with a seed-bootstrap 95% interval over those paired seeds (:func:`modp_bench.stats.run_bootstrap_mean`, as
+    the grid's paired differences; none with one seed)."""
     out = []
     modes = _mode_order({r.mode for r in runs} | set(MODES))
+    pairs = PAIRED + (FROM_SHORT_PAIRED if any(r.method == "modp-from-short" for r in runs) else ())
     for mode in modes:
-        for method, base in PAIRED:
+        for method, base in pairs:
             a = {r.seed: r for r in runs if (r.method, r.mode) == (method, mode)}
             b = {r.seed: r for r in runs if (r.method, r.mode) == (base, mode)}
             per_seed = []
@@ -343,13 +356,19 @@ def paired_table(paired: list[dict[str, Any]]) -> Table:
         "the same paired seeds. hpt-equal-steps is HPT continued from the same π_base for MoDP's steps (as many "
         "optimiser steps in all as MoDP); HPT is that π_base itself."
     ]
+    if any(p["method"] == "modp-from-short" for p in paired):
+        notes.append(
+            "From scratch, one budget (docs/metaworld.md): modp-from-short is MoDP trained 3500 steps on the "
+            "500-step π_base hpt-short; hpt-from-short is that π_base continued with the HPT loss for the same "
+            "3500 steps (its paired control), hpt-budget HPT trained the 4000 steps from scratch in one schedule."
+        )
     cols = ["mode", "pair", "paired seeds", "MoDP", "baseline", "MoDP − baseline [95%]"]
-    title = "Paired differences: MoDP − hpt-equal-steps and MoDP − HPT over the seeds both ran (21-task averages)"
+    title = "Paired differences: MoDP − its controls over the seeds both ran (21-task averages)"
     return Table(title, cols, rows, notes, align="llrrrr")
 
 
 def _name(method: str) -> str:
-    return f"{METHOD_LABEL.get(method, method)}" + (f" (`{method}`)" if method == "hpt-equal-steps" else "")
+    return f"{METHOD_LABEL.get(method, method)}" + (f" (`{method}`)" if method in NAMED_CONTROLS else "")
 
 
 # ---- Table 3: MoDP and its ablations ---------------------------------------------------------------------------
