@@ -9,9 +9,10 @@ base_method: hpt
 description: MoDP -- agent/env prototypes (AEPD), masked policy prototypes (PPD), prototype routing (DPR)
 
 train:
-  # Fine-tuning steps on top of pi_base's 2500 (quick profile): sized so the canonical sweep fits a 2-core
-  # CPU; hpt-equal-steps is HPT given the same total (docs/method.md). --steps N sets both pi_base and MoDP.
-  steps: 1000
+  # Fine-tuning steps on top of pi_base's 2500 (quick profile), chosen by MoDP's own selection curve (500, 1000,
+  # 2500, 5000; results/modp-selection/shared/modp_selection.md); hpt-equal-steps gets the same (docs/method.md).
+  # --steps N sets both pi_base and MoDP.
+  steps: 2500
 
 modp:
   num_prototypes: 6        # K_alpha = K_eps (Sec. 5.1); 36 policy prototypes

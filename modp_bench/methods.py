@@ -299,7 +299,7 @@ def _steps_of(
     """``steps_of: OTHER``: this method's ``train.steps`` such that its weights see as many optimiser steps in all
     as OTHER's do (OTHER's own plus its ``base_method`` chain's: MoDP's π_base + fine-tuning), less the steps its
     own ``base_method`` chain gives it, under the same profile, ``--steps`` and ``--set`` options. Continuing
-    π_base, ``hpt-equal-steps`` gets MoDP's 1000 on the quick profile; from scratch it would get 1000 + 2500
+    π_base, ``hpt-equal-steps`` gets MoDP's 2500 on the quick profile; from scratch it would get 2500 + 2500
     (docs/method.md, "Equal compute")."""
     if other == name:
         raise BenchError("a method cannot take its steps from itself", file, "steps_of")

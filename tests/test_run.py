@@ -98,11 +98,11 @@ def test_episodes_option_overrides_the_method_file_only_when_given(tmp_path: Pat
     assert seen == [30, 3, 5]
 
 
-def test_modp_fine_tunes_fewer_steps_than_its_base_unless_steps_is_given() -> None:
-    """Quick profile: pi_base trains 2500 steps, MoDP (and every ablation) 1000 on top; --steps sets both."""
+def test_modp_fine_tunes_its_chosen_length_on_top_of_its_base_unless_steps_is_given() -> None:
+    """Quick profile: pi_base trains 2500 steps, MoDP (and every ablation) 2500 on top; --steps sets both."""
     assert resolve_method("hpt", "quick")[0]["train"]["steps"] == 2500
     for method in ("modp", "modp-no-aepd-loss", "modp-no-policy-prototypes", "modp-no-agent-env-prototypes"):
-        assert resolve_method(method, "quick")[0]["train"]["steps"] == 1000, method
+        assert resolve_method(method, "quick")[0]["train"]["steps"] == 2500, method
         assert resolve_method(method, "quick", steps=9)[0]["train"]["steps"] == 9, method
 
 
@@ -116,7 +116,7 @@ def test_the_equal_compute_row_trains_modp_s_total_steps_under_any_options(
         want = resolve_method("modp", *args)[0]["train"]["steps"]
         assert cfg["train"]["steps"] == want and cfg["base_method"] == "hpt" and cfg["policy"] == "hpt", args
         assert "steps_of" not in cfg, args
-    assert resolve_method("hpt-equal-steps", "quick")[0]["train"]["steps"] == 1000
+    assert resolve_method("hpt-equal-steps", "quick")[0]["train"]["steps"] == 2500
     assert resolve_method("hpt-equal-steps", "quick", overrides={"train.steps": "5"})[0]["train"]["steps"] == 5
     monkeypatch.setenv("MODP_BASELINES", str(tmp_path))
     (tmp_path / "hpt-scratch.yaml").write_text("method: hpt-scratch\nextends: hpt\nsteps_of: modp\n")
@@ -124,7 +124,7 @@ def test_the_equal_compute_row_trains_modp_s_total_steps_under_any_options(
         args: sum(resolve_method(m, *args)[0]["train"]["steps"] for m in ("hpt", "modp"))
         for args in (("quick",), ("paper",), ("quick", 9))
     }
-    assert total[("quick",)] == 3500 and total[("quick", 9)] == 18
+    assert total[("quick",)] == 5000 and total[("quick", 9)] == 18
     for args, want in total.items():
         assert resolve_method("hpt-scratch", *args)[0]["train"]["steps"] == want, args
     assert resolve_method("hpt-scratch", "quick", overrides={"train.steps": "5"})[0]["train"]["steps"] == 10
