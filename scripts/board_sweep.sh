@@ -13,14 +13,22 @@ DEMOS="${DEMOS:-data/demos}"
 WORKERS="${WORKERS:-2}"
 METHODS="${METHODS:-hpt,modp,hpt-equal-steps,mlp,oracle,expert}"
 : "${PROTOCOL:?set PROTOCOL}" "${OUT:?set OUT}" "${DRAWS:?set DRAWS, e.g. 0 1 2}" "${SEEDS:?set SEEDS, e.g. 0 or 0-2}"
-set_interface=()
-[ -n "${INTERFACE:-}" ] && set_interface=(--set "interface=$INTERFACE")
+# INTERFACE goes to the learned methods only: the expert acts on the simulator's state and has no interface key
+# (a --set it does not know is refused), so with INTERFACE set it runs in a sweep of its own into the same folder.
+set_interface=() learned="$METHODS" own=""
+if [ -n "${INTERFACE:-}" ]; then
+  set_interface=(--set "interface=$INTERFACE")
+  learned=$(tr , '\n' <<<"$METHODS" | { grep -vx expert || true; } | paste -sd, -)
+  if [ "$learned" != "$METHODS" ]; then own=expert; fi
+fi
 for draw in $DRAWS; do
   splits="splits/draws/s$draw"
   [ "$PROTOCOL" = paper ] && splits=splits
   [ "$PROTOCOL" = paper ] || "$PY" -m modp_bench make-splits --protocol "$PROTOCOL" --seed "$draw" --out "$splits"
   seeds="$SEEDS"
   [ "$SEEDS" = draw ] && seeds="$draw"
-  "$PY" -m modp_bench sweep --protocol "$PROTOCOL" --splits "$splits" --groups all --methods "$METHODS" \
-    --seeds "$seeds" --workers "$WORKERS" --demos "$DEMOS" --out "$OUT/s$draw" "${set_interface[@]}"
+  [ -z "$learned" ] || "$PY" -m modp_bench sweep --protocol "$PROTOCOL" --splits "$splits" --groups all \
+    --methods "$learned" --seeds "$seeds" --workers "$WORKERS" --demos "$DEMOS" --out "$OUT/s$draw" "${set_interface[@]}"
+  [ -z "$own" ] || "$PY" -m modp_bench sweep --protocol "$PROTOCOL" --splits "$splits" --groups all --methods "$own" \
+    --seeds "$seeds" --workers "$WORKERS" --demos "$DEMOS" --out "$OUT/s$draw"
 done
