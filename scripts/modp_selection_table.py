@@ -144,23 +144,42 @@ def length_table(root: Path) -> tuple[list[str], list[dict]]:
         for key, method in (("modp", modp), ("control", control)):
             runs = [load(root, g, method) for g in GROUPS]
             r[key] = mean([m.get("avg_success_once") if m else None for m in runs])
+            for g, m in zip(GROUPS, runs, strict=True):
+                r[f"{key}_{g}"] = m.get("avg_success_once") if m else None
             r[f"{key}_episodes"] = sum(sum(c["episodes"] for c in m["cells"].values()) for m in runs if m)
             r[f"{key}_complete"] = all(runs)
             # the imitation loss on the training cells' validation batches: HPT's val_loss, MoDP's action part
             r[f"{key}_val"] = mean([val_action_loss(m) for m in runs])
+            if key == "modp":
+                mech = [(m.get("mechanism") or {}) if m else {} for m in runs]
+                r["uniform"] = mean([(x.get("uniform") or {}).get("success") for x in mech])
+                r["acts"] = f"{sum(x.get('routing_acts') is True for x in mech)}/{sum(bool(x) for x in mech)}"
         rows.append(r)
+    per_group = " | ".join(f"{g}: MoDP / control" for g in GROUPS)
     lines = [
         "| MoDP fine-tuning steps | MoDP selection success | control selection success | MoDP − control | "
-        "MoDP val action loss | control val action loss |",
-        "|---:|---:|---:|---:|---:|---:|",
+        f"{per_group} | MoDP under uniform routing | learned beats uniform | MoDP val action loss | "
+        "control val action loss |",
+        "|---:|---:|---:|---:|" + "---:|" * len(GROUPS) + "---:|---|---:|---:|",
     ]
+    base = [load(root, g, "hpt") for g in GROUPS]
+    base_rates = [m.get("avg_success_once") if m else None for m in base]
     for r in rows:
         diff = None if r["modp"] is None or r["control"] is None else r["modp"] - r["control"]
         done = "" if r["modp_complete"] and r["control_complete"] else " (incomplete)"
+        groups = " | ".join(f"{fmt(r[f'modp_{g}'])} / {fmt(r[f'control_{g}'])}" for g in GROUPS)
         lines.append(
-            f"| {r['steps']}{done} | {fmt(r['modp'])} | {fmt(r['control'])} | {fmt(diff, '+.2f')} | "
-            f"{fmt(r['modp_val'], '.4f')} | {fmt(r['control_val'], '.4f')} |"
+            f"| {r['steps']}{done} | {fmt(r['modp'])} | {fmt(r['control'])} | {fmt(diff, '+.2f')} | {groups} | "
+            f"{fmt(r['uniform'])} | {r['acts']} | {fmt(r['modp_val'], '.4f')} | {fmt(r['control_val'], '.4f')} |"
         )
+    lines.append(
+        f"| 0 (π_base, the hpt run both start from) | {fmt(mean(base_rates))} | | | "
+        f"{' | '.join(fmt(x) for x in base_rates)} | | | | |"
+    )
+    lines += ["", "Success: the held-out cells' selection success, means over the two groups (per group: MoDP / "
+              "its paired control); uniform routing: MoDP under uniform weights over all prototype pairs; learned "
+              "beats uniform: runs whose mechanism check says the learned routing does better "
+              "(routing_acts)."]  # fmt: skip
     lines.append("")
     if not all(r["modp_complete"] and r["control_complete"] for r in rows):
         lines.append("Not every length is complete: none is chosen yet.")
@@ -199,9 +218,12 @@ def main() -> None:
     if lroot.is_dir():
         lines, rows = length_table(lroot)
         parts += ["## Length (the chosen setting)\n", "\n".join(lines), ""]
-        csv_rows += [["stage", "steps", "modp_success", "control_success", "modp_val_action_loss",
-                      "control_val_action_loss"]]  # fmt: skip
-        csv_rows += [["length", r["steps"], r["modp"], r["control"], r["modp_val"], r["control_val"]] for r in rows]
+        csv_rows += [["stage", "steps", "modp_success", "control_success",
+                      *[f"{k}_success_{g.replace('-', '_')}" for g in GROUPS for k in ("modp", "control")],
+                      "modp_success_uniform", "modp_val_action_loss", "control_val_action_loss"]]  # fmt: skip
+        csv_rows += [["length", r["steps"], r["modp"], r["control"],
+                      *[r[f"{k}_{g}"] for g in GROUPS for k in ("modp", "control")],
+                      r["uniform"], r["modp_val"], r["control_val"]] for r in rows]  # fmt: skip
     out = args.runs / args.interface
     out.mkdir(parents=True, exist_ok=True)
     prov = provenance.collect()
