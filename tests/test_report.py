@@ -439,6 +439,34 @@ def test_split_draws_are_pooled_with_paired_differences(tmp_path: Path):
     )
 
 
+def test_a_root_of_split_draws_lists_its_missing_draw_seed_runs(tmp_path: Path):
+    """Missing runs of a root of split draws are (draw, seed) pairs, each with a command that names the draw's
+    splits and folder; no block expects the default seeds of one draw."""
+    root = tmp_path / "runs"
+    cells = {"a4:e4": (30, 9, 9), "a5:e5": (30, 3, 3)}
+    for draw, seed in (("s0", 0), ("s1", 1)):
+        write_run(root / draw, "hpt", seed, cells, split_hash=f"split{draw}")
+    write_run(root / "s0", "modp", 0, cells, split_hash="splits0")  # MoDP lacks (s1, 1)
+    write_run(root / "s0", "mlp", 0, cells, split_hash="splits0")  # the MLP ran in s0 only: (s1, 1) expected
+    write_run(root / "s1", "hpt", 1, cells, group="cross-agent", split_hash="x1")
+    lb, _ = run_report(root, tmp_path / "out")
+    missing = {(x["group"], x["method"], x["draw"], x["seed"]): x["command"] for x in lb.draw_missing["canonical"]}
+    assert ("cross-domain", "modp", "s1", 1) in missing and ("cross-domain", "mlp", "s1", 1) in missing
+    assert ("cross-agent", "hpt", "s0", 0) in missing and ("cross-domain", "hpt", "s0", 0) not in missing
+    assert ("cross-agent", "mlp", "s0", 0) in missing and ("cross-agent", "hpt", "s1", 1) not in missing
+    assert missing[("cross-domain", "modp", "s1", 1)] == (
+        f"modp-bench run --method modp --group cross-domain --protocol canonical --seed 1 "
+        f"--splits splits/draws/s1 --out {root / 's1'}"
+    )
+    assert all(not b.missing for b in lb.protocols["canonical"]["blocks"])
+    md = (tmp_path / "out" / "leaderboard.md").read_text()
+    n_s1 = sum(d == "s1" for (_, _, d, _) in missing)  # more than a few: one sweep command for the draw
+    assert f"Missing (draw, seed) runs, {len(missing)}:" in md
+    assert f"`s1`: {n_s1} runs; `modp-bench sweep --protocol canonical --splits splits/draws/s1 --groups " in md
+    data = json.loads((tmp_path / "out" / "leaderboard.json").read_text())
+    assert len(data["protocols"]["canonical"]["draw_missing"]) == len(missing)
+
+
 def test_run_bootstrap_mean():
     est = stats.run_bootstrap_mean([0.2, 0.4, 0.6])
     assert est.value == pytest.approx(0.4) and 0.2 <= est.low < 0.4 < est.high <= 0.6

@@ -13,7 +13,7 @@ from ..stats import (
     CONFIDENCE,
     Estimate,
 )
-from .leaderboard import Block, Leaderboard, MethodResult, build_leaderboard, method_order
+from .leaderboard import Block, Leaderboard, MethodResult, build_leaderboard, group_order, method_order
 from .paper import ABLATIONS, GROUP_TITLES, NOT_COMPARABLE, PAPER_TABLE2, REFERENCE_METHODS, TABLE3_ROWS
 from .render import (
     MISSING,
@@ -55,7 +55,7 @@ def block_table(block: Block, title: str) -> Table:
 
     Main blocks leave the ablations to the Table-3 block; blocks shown apart list every method they hold."""
     cols = ["Method", *block.cells, "Avg", "n/cell", "seeds"]
-    methods = method_order(set(block.results) | {x["method"] for x in block.missing})
+    methods = method_order(set(block.results) | {x["method"] for x in block.missing} | block.expected_methods)
     if block.main:
         methods = [m for m in methods if m not in ABLATIONS]
     rows = []
@@ -295,6 +295,32 @@ def draw_tables(protocol: str, pooled: Mapping[str, Any]) -> list[Table | str]:
     return items
 
 
+#: Beyond this many missing runs in one draw, the draw gets its sweep command instead of a command per run.
+MISSING_PER_DRAW = 6
+
+
+def draw_missing_lines(protocol: str, missing: Sequence[Mapping[str, Any]], runs_root: Path) -> list[str]:
+    """The (draw, seed) runs a root of split draws lacks (``leaderboard.missing_over_draws``): a ``run`` command
+    each, or one ``sweep`` command per draw that lacks many."""
+    if not missing:
+        return ["Every expected (draw, seed) run is complete."]
+    lines = [f"Missing (draw, seed) runs, {len(missing)}:"]
+    for draw in sorted({x["draw"] for x in missing}):
+        mine = [x for x in missing if x["draw"] == draw]
+        if len(mine) <= MISSING_PER_DRAW:
+            lines += [f"`{x['command']}`" for x in mine]
+            continue
+        methods = ",".join(method_order({x["method"] for x in mine}))
+        groups = ",".join(group_order({x["group"] for x in mine}))
+        seeds = ",".join(str(s) for s in sorted({x["seed"] for x in mine}))
+        splits = "" if protocol == "paper" else f" --splits splits/draws/{draw}"
+        lines.append(
+            f"`{draw}`: {len(mine)} runs; `modp-bench sweep --protocol {protocol}{splits} --groups {groups} "
+            f"--methods {methods} --seeds {seeds} --out {runs_root / draw}` makes them"
+        )
+    return lines
+
+
 def render_sections(lb: Leaderboard) -> list[tuple[str, list[Table | str]]]:
     """(heading, [tables and text lines]) in document order; shared by the Markdown file and the terminal."""
     sections: list[tuple[str, list[Table | str]]] = []
@@ -302,6 +328,8 @@ def render_sections(lb: Leaderboard) -> list[tuple[str, list[Table | str]]]:
         items: list[Table | str] = []
         if protocol in lb.draw_pooled:
             items += draw_tables(protocol, lb.draw_pooled[protocol])
+        if protocol in lb.draw_missing:
+            items += draw_missing_lines(protocol, lb.draw_missing[protocol], lb.runs_root)
         for b in info["blocks"]:
             items.append(block_table(b, f"{GROUP_TITLES.get(b.group, b.group)} — protocol {protocol}"))
         if info["ablation"] is not None:
@@ -537,6 +565,8 @@ def json_payload(lb: Leaderboard) -> dict[str, Any]:
         }
         if protocol in lb.draw_pooled:
             protocols[protocol]["draw_pooled"] = _draws_json(lb.draw_pooled[protocol])
+        if protocol in lb.draw_missing:
+            protocols[protocol]["draw_missing"] = lb.draw_missing[protocol]
     return {
         "suite": "grid",
         "statistics": {

@@ -54,6 +54,8 @@ class Block:
     results: dict[str, MethodResult] = field(default_factory=dict)
     missing: list[dict[str, Any]] = field(default_factory=list)
     differs: list[str] = field(default_factory=list)
+    #: methods shown as rows although the block has no run of them (a root of split draws: its missing runs)
+    expected_methods: set[str] = field(default_factory=set)
 
     def label(self) -> str:
         return (
@@ -132,8 +134,14 @@ def _pick(counter_runs: Mapping[Any, list[RunRecord]]) -> Any:
     return max(counter_runs, key=lambda k: (len(counter_runs[k]), _latest(counter_runs[k]), str(k)))
 
 
-def _run_command(method: str, group: str, protocol: str, seed: int, block: Block | None, runs_root: Path) -> str:
+def _run_command(
+    method: str, group: str, protocol: str, seed: int, block: Block | None, runs_root: Path, draw: str = ""
+) -> str:
+    """The ``run`` command that makes (or resumes) a run; ``draw``: the split draw folder it belongs to
+    (``splits/draws/<draw>``, as scripts/board_sweep.sh makes it; the paper protocol has no draw)."""
     cmd = f"modp-bench run --method {method} --group {group} --protocol {protocol} --seed {seed}"
+    if draw and protocol != "paper":
+        cmd += f" --splits splits/draws/{draw}"
     if block is not None and block.profile and block.profile != "quick":
         cmd += f" --profile {block.profile}"
     if block is not None and block.runs:
@@ -171,6 +179,8 @@ class Leaderboard:
     sweeps: dict[str, list[dict]]
     #: protocol -> the runs pooled over split draws (:func:`pool_draws`), where the runs root holds several draws
     draw_pooled: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: protocol -> the (draw, seed) runs missing from a runs root of split draws (:func:`missing_over_draws`)
+    draw_missing: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
 
 
 #: The paired differences the draw-pooled view reports: (method, baseline).
@@ -211,6 +221,28 @@ def pool_draws(runs: Sequence[RunRecord]) -> dict[str, Any]:
     return out
 
 
+def missing_over_draws(protocol_runs: Sequence[RunRecord], groups: Sequence[str], runs_root: Path) -> list[dict]:
+    """The runs a root of split draws lacks: every (draw, training seed) pair that HPT or MoDP ran in any group is
+    expected of every method that ran anywhere in the root, in every group (an ablation only in the groups where
+    it ran), as scripts/board_sweep.sh makes them. Each with the ``run`` command that makes it."""
+    done = {(r.group, r.method, r.draw, r.seed) for r in protocol_runs if r.complete}
+    keys_of: dict[str, set[tuple[str, int]]] = {}
+    for r in protocol_runs:
+        keys_of.setdefault(r.method, set()).add((r.draw, r.seed))
+    primary = set().union(*(keys_of.get(m, set()) for m in PRIMARY_METHODS))
+    out = []
+    for g in groups:
+        for m in method_order(set(keys_of) | set(PRIMARY_METHODS)):
+            if m in ABLATIONS and not any(r.method == m and r.group == g for r in protocol_runs):
+                continue
+            for draw, seed in sorted(primary):
+                if (g, m, draw, seed) not in done:
+                    protocol = protocol_runs[0].protocol
+                    cmd = _run_command(m, g, protocol, seed, None, runs_root / draw, draw)
+                    out.append({"group": g, "method": m, "draw": draw, "seed": seed, "command": cmd})
+    return out
+
+
 def _expected(protocol_runs: Sequence[RunRecord], groups: Sequence[str]) -> dict[tuple[str, str], set[int]]:
     """(group, method) -> the seeds that should exist (see docs/report.md, "Missing runs")."""
     seeds_of: dict[str, set[int]] = {}
@@ -245,6 +277,9 @@ def build_leaderboard(runs_root: Path, splits_dir: Path = Path("splits")) -> Lea
     protocols: dict[str, dict[str, Any]] = {}
     apart: list[Block] = []
     incomplete: list[dict[str, Any]] = []
+    draws = draw_folders(runs_root)
+    layered = list(draws) != [""]  # one runs tree per split draw: missing runs are (draw, seed) pairs
+    draw_missing: dict[str, list[dict[str, Any]]] = {}
     for protocol in protocol_order({r.protocol for r in records}):
         prun = [r for r in records if r.protocol == protocol]
         done = [r for r in prun if r.complete]
@@ -274,7 +309,7 @@ def build_leaderboard(runs_root: Path, splits_dir: Path = Path("splits")) -> Lea
                 by_method.setdefault(r.method, []).append(r)
             for m, mruns in by_method.items():
                 block.results[m] = pool_method(m, mruns, cells)
-            for m in method_order({mm for (gg, mm) in expected if gg == g}):
+            for m in method_order({mm for (gg, mm) in expected if gg == g} if not layered else set()):
                 have = set(block.results[m].seeds) if m in block.results else set()
                 for s in sorted(expected[(g, m)] - have):
                     block.missing.append(
@@ -291,7 +326,7 @@ def build_leaderboard(runs_root: Path, splits_dir: Path = Path("splits")) -> Lea
                             "method": r.method,
                             "seed": r.seed,
                             "reason": r.reason,
-                            "command": _run_command(r.method, g, protocol, r.seed, block, r.path.parents[3]),
+                            "command": _run_command(r.method, g, protocol, r.seed, block, r.path.parents[3], r.draw),
                         }
                     )
             # every other complete run of this group is shown apart, one block per provenance key
@@ -319,19 +354,22 @@ def build_leaderboard(runs_root: Path, splits_dir: Path = Path("splits")) -> Lea
                 for m, mruns in om.items():
                     ob.results[m] = pool_method(m, mruns, ob.cells)
                 apart.append(ob)
+        if layered:
+            draw_missing[protocol] = missing_over_draws(prun, groups, runs_root)
+            for b in blocks:
+                b.expected_methods = {x["method"] for x in draw_missing[protocol] if x["group"] == b.group}
         protocols[protocol] = {
             "cohort": cohort,
             "blocks": blocks,
             "ablation": _ablation(blocks),
         }
-    draws = draw_folders(runs_root)
     sweeps = {p: [s for folder in draws.values() for s in read_sweeps(folder, p)] for p in protocols}
     draw_pooled = {}
     for protocol in protocols:
         done = [r for r in records if r.protocol == protocol and r.complete]
         if len({r.draw for r in done}) > 1:
             draw_pooled[protocol] = pool_draws(done)
-    return Leaderboard(runs_root, protocols, apart, incomplete, sweeps, draw_pooled)
+    return Leaderboard(runs_root, protocols, apart, incomplete, sweeps, draw_pooled, draw_missing)
 
 
 def _ablation(blocks: Sequence[Block]) -> dict[str, Any] | None:
