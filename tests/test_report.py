@@ -467,6 +467,16 @@ def test_a_root_of_split_draws_lists_its_missing_draw_seed_runs(tmp_path: Path):
     assert len(data["protocols"]["canonical"]["draw_missing"]) == len(missing)
 
 
+def test_wilson_interval_is_scipy_s_to_the_last_digit():
+    """stats writes the interval out (scipy.stats costs every process seconds to import); scipy is the oracle."""
+    from scipy.stats import binomtest
+
+    for n in (*range(1, 31), 90, 180, 1260):
+        for k in range(n + 1):
+            ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+            assert stats.wilson_interval(k, n) == (float(ci.low), float(ci.high)), (k, n)
+
+
 def test_run_bootstrap_mean():
     est = stats.run_bootstrap_mean([0.2, 0.4, 0.6])
     assert est.value == pytest.approx(0.4) and 0.2 <= est.low < 0.4 < est.high <= 0.6
