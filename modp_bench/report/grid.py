@@ -13,7 +13,15 @@ from ..stats import (
     CONFIDENCE,
     Estimate,
 )
-from .leaderboard import Block, Leaderboard, MethodResult, build_leaderboard, group_order, method_order
+from .leaderboard import (
+    Block,
+    Leaderboard,
+    MethodResult,
+    build_leaderboard,
+    draw_splits_option,
+    group_order,
+    method_order,
+)
 from .paper import ABLATIONS, GROUP_TITLES, NOT_COMPARABLE, PAPER_TABLE2, REFERENCE_METHODS, TABLE3_ROWS
 from .render import (
     MISSING,
@@ -313,9 +321,9 @@ def draw_missing_lines(protocol: str, missing: Sequence[Mapping[str, Any]], runs
         methods = ",".join(method_order({x["method"] for x in mine}))
         groups = ",".join(group_order({x["group"] for x in mine}))
         seeds = ",".join(str(s) for s in sorted({x["seed"] for x in mine}))
-        splits = "" if protocol == "paper" else f" --splits splits/draws/{draw}"
         lines.append(
-            f"`{draw}`: {len(mine)} runs; `modp-bench sweep --protocol {protocol}{splits} --groups {groups} "
+            f"`{draw}`: {len(mine)} runs; `modp-bench sweep --protocol {protocol}{draw_splits_option(protocol, draw)}"
+            f" --groups {groups} "
             f"--methods {methods} --seeds {seeds} --out {runs_root / draw}` makes them"
         )
     return lines

@@ -134,14 +134,18 @@ def _pick(counter_runs: Mapping[Any, list[RunRecord]]) -> Any:
     return max(counter_runs, key=lambda k: (len(counter_runs[k]), _latest(counter_runs[k]), str(k)))
 
 
+def draw_splits_option(protocol: str, draw: str) -> str:
+    """`` --splits splits/draws/<draw>``, the split files of a draw folder as scripts/board_sweep.sh makes them;
+    empty for no draw and for the paper protocol (its lists are fixed: one splits/ folder for every draw)."""
+    return f" --splits splits/draws/{draw}" if draw and protocol != "paper" else ""
+
+
 def _run_command(
     method: str, group: str, protocol: str, seed: int, block: Block | None, runs_root: Path, draw: str = ""
 ) -> str:
-    """The ``run`` command that makes (or resumes) a run; ``draw``: the split draw folder it belongs to
-    (``splits/draws/<draw>``, as scripts/board_sweep.sh makes it; the paper protocol has no draw)."""
+    """The ``run`` command that makes (or resumes) a run; ``draw``: the split draw folder it belongs to."""
     cmd = f"modp-bench run --method {method} --group {group} --protocol {protocol} --seed {seed}"
-    if draw and protocol != "paper":
-        cmd += f" --splits splits/draws/{draw}"
+    cmd += draw_splits_option(protocol, draw)
     if block is not None and block.profile and block.profile != "quick":
         cmd += f" --profile {block.profile}"
     if block is not None and block.runs:
@@ -221,11 +225,14 @@ def pool_draws(runs: Sequence[RunRecord]) -> dict[str, Any]:
     return out
 
 
-def missing_over_draws(protocol_runs: Sequence[RunRecord], groups: Sequence[str], runs_root: Path) -> list[dict]:
+def missing_over_draws(
+    protocol: str, protocol_runs: Sequence[RunRecord], groups: Sequence[str], runs_root: Path
+) -> list[dict]:
     """The runs a root of split draws lacks: every (draw, training seed) pair that HPT or MoDP ran in any group is
     expected of every method that ran anywhere in the root, in every group (an ablation only in the groups where
     it ran), as scripts/board_sweep.sh makes them. Each with the ``run`` command that makes it."""
     done = {(r.group, r.method, r.draw, r.seed) for r in protocol_runs if r.complete}
+    ran_in = {(r.group, r.method) for r in protocol_runs}
     keys_of: dict[str, set[tuple[str, int]]] = {}
     for r in protocol_runs:
         keys_of.setdefault(r.method, set()).add((r.draw, r.seed))
@@ -233,11 +240,10 @@ def missing_over_draws(protocol_runs: Sequence[RunRecord], groups: Sequence[str]
     out = []
     for g in groups:
         for m in method_order(set(keys_of) | set(PRIMARY_METHODS)):
-            if m in ABLATIONS and not any(r.method == m and r.group == g for r in protocol_runs):
+            if m in ABLATIONS and (g, m) not in ran_in:
                 continue
             for draw, seed in sorted(primary):
                 if (g, m, draw, seed) not in done:
-                    protocol = protocol_runs[0].protocol
                     cmd = _run_command(m, g, protocol, seed, None, runs_root / draw, draw)
                     out.append({"group": g, "method": m, "draw": draw, "seed": seed, "command": cmd})
     return out
@@ -288,7 +294,8 @@ def build_leaderboard(runs_root: Path, splits_dir: Path = Path("splits")) -> Lea
             by_cohort.setdefault(r.cohort, []).append(r)
         cohort = _pick(by_cohort) if by_cohort else None
         groups = group_order(set(GROUP_ORDER) | {r.group for r in prun})
-        expected = _expected(prun, groups)
+        # a root of draws expects (draw, seed) pairs, listed by missing_over_draws below, not seeds per block
+        expected = _expected(prun, groups) if not layered else {}
         blocks: list[Block] = []
         for g in groups:
             gruns = [r for r in by_cohort.get(cohort, []) if r.group == g] if cohort else []
@@ -309,7 +316,7 @@ def build_leaderboard(runs_root: Path, splits_dir: Path = Path("splits")) -> Lea
                 by_method.setdefault(r.method, []).append(r)
             for m, mruns in by_method.items():
                 block.results[m] = pool_method(m, mruns, cells)
-            for m in method_order({mm for (gg, mm) in expected if gg == g} if not layered else set()):
+            for m in method_order({mm for (gg, mm) in expected if gg == g}):  # empty in a root of draws
                 have = set(block.results[m].seeds) if m in block.results else set()
                 for s in sorted(expected[(g, m)] - have):
                     block.missing.append(
@@ -355,7 +362,7 @@ def build_leaderboard(runs_root: Path, splits_dir: Path = Path("splits")) -> Lea
                     ob.results[m] = pool_method(m, mruns, ob.cells)
                 apart.append(ob)
         if layered:
-            draw_missing[protocol] = missing_over_draws(prun, groups, runs_root)
+            draw_missing[protocol] = missing_over_draws(protocol, prun, groups, runs_root)
             for b in blocks:
                 b.expected_methods = {x["method"] for x in draw_missing[protocol] if x["group"] == b.group}
         protocols[protocol] = {
