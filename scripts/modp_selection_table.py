@@ -42,6 +42,16 @@ def load(root: Path, group: str, method: str) -> dict | None:
     return m if m.get("complete") is True and m.get("eval_seeds") == "selection" else None
 
 
+def success(m: dict | None) -> float | None:
+    """A run's held-out selection success (``avg_success_once``); None for a run not there."""
+    return m.get("avg_success_once") if m else None
+
+
+def pi_base_rates(root: Path) -> list[float | None]:
+    """Per group, the success of π_base (the stage's hpt run, the start of every MoDP run and control)."""
+    return [success(load(root, g, "hpt")) for g in GROUPS]
+
+
 def val_action_loss(m: dict | None) -> float | None:
     if m is None:
         return None
@@ -67,7 +77,7 @@ def setting_row(root: Path, method: str) -> dict:
     }
     acts = []
     for g, m in runs.items():
-        row[g] = None if m is None else m.get("avg_success_once")
+        row[g] = success(m)
         if m is None:
             continue
         mech = m.get("mechanism") or {}
@@ -78,7 +88,7 @@ def setting_row(root: Path, method: str) -> dict:
         per["mass"].append(d.get("route_mass_mean"))
         ent = d.get("mean_normalised_entropy") or {}
         per["entropy"].append(mean([ent.get("agent"), ent.get("env")]))
-        per["success"].append(m.get("avg_success_once"))
+        per["success"].append(success(m))
         per["uniform"].append((mech.get("uniform") or {}).get("success"))
         acts.append(mech.get("routing_acts"))
     row.update({k: mean(v) for k, v in per.items()})
@@ -109,8 +119,7 @@ def settings_table(root: Path) -> tuple[list[str], list[dict]]:
             f"{fmt(r['success'])} | {fmt(r['cross-agent'])} | {fmt(r['cross-env'])} | {fmt(r['uniform'])} | "
             f"{'yes' if r['qualifies'] else 'no'} |"
         )
-    base = {g: load(root, g, "hpt") for g in GROUPS}
-    per_group = [None if m is None else m.get("avg_success_once") for m in base.values()]
+    per_group = pi_base_rates(root)
     lines.append(
         f"| π_base (the hpt run MoDP starts from; no MoDP) | | | | | | {fmt(mean(per_group))} | "
         f"{' | '.join(fmt(x) for x in per_group)} | | |"
@@ -143,9 +152,9 @@ def length_table(root: Path) -> tuple[list[str], list[dict]]:
         r: dict = {"steps": steps}
         for key, method in (("modp", modp), ("control", control)):
             runs = [load(root, g, method) for g in GROUPS]
-            r[key] = mean([m.get("avg_success_once") if m else None for m in runs])
+            r[key] = mean([success(m) for m in runs])
             for g, m in zip(GROUPS, runs, strict=True):
-                r[f"{key}_{g}"] = m.get("avg_success_once") if m else None
+                r[f"{key}_{g}"] = success(m)
             r[f"{key}_episodes"] = sum(sum(c["episodes"] for c in m["cells"].values()) for m in runs if m)
             r[f"{key}_complete"] = all(runs)
             # the imitation loss on the training cells' validation batches: HPT's val_loss, MoDP's action part
@@ -162,8 +171,7 @@ def length_table(root: Path) -> tuple[list[str], list[dict]]:
         "control val action loss |",
         "|---:|---:|---:|---:|" + "---:|" * len(GROUPS) + "---:|---|---:|---:|",
     ]
-    base = [load(root, g, "hpt") for g in GROUPS]
-    base_rates = [m.get("avg_success_once") if m else None for m in base]
+    base_rates = pi_base_rates(root)
     for r in rows:
         diff = None if r["modp"] is None or r["control"] is None else r["modp"] - r["control"]
         done = "" if r["modp_complete"] and r["control_complete"] else " (incomplete)"
