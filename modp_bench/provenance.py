@@ -8,6 +8,7 @@ import subprocess
 import sys
 from datetime import UTC, datetime
 from importlib import metadata
+from pathlib import Path
 
 from .runtime import REPO_ROOT
 
@@ -41,8 +42,27 @@ def package_versions() -> dict[str, str]:
     return out
 
 
+def cpu_model(cpuinfo: str = "/proc/cpuinfo") -> str:
+    """The CPU's model name and widest vector extensions (Linux ``/proc/cpuinfo``), or "" where not readable:
+    two machines with the same packages can still round floating point differently in the simulator, and a
+    collection that differs between machines is traced by this (docs/training.md, "Collections")."""
+    try:
+        text = Path(cpuinfo).read_text(encoding="utf-8")
+    except OSError:
+        return ""
+    fields = dict(line.split(":", 1) for line in text.splitlines()[:40] if ":" in line)
+    fields = {k.strip(): v.strip() for k, v in fields.items()}
+    flags = set(fields.get("flags", "").split())
+    isa = [f for f in ("avx512f", "avx2", "fma", "neon", "asimd") if f in flags]
+    model = fields.get("model name", "")
+    return f"{model} ({', '.join(isa)})" if model and isa else model
+
+
 def machine() -> dict[str, str]:
     info = {"platform": platform.platform(), "processor": platform.processor() or platform.machine()}
+    cpu = cpu_model()
+    if cpu:
+        info["cpu"] = cpu
     try:
         import os
 

@@ -402,6 +402,7 @@ def test_the_pooled_runs_demonstrations_are_compared_per_cell(tmp_path: Path):
     run_report(root, tmp_path / "differ")
     md = (tmp_path / "differ" / "leaderboard.md").read_text()
     assert "Demonstrations differ between the pooled runs in 1 cell(s) (a4:e5)" in md
+    assert "a4:e5: `bbbbbbbb` (hpt seed 0, hpt seed 1), `dddddddd` (modp seed 0)." in md
     write_run(root, "modp", 0, cells, demos=["not", "a", "mapping"])
     with pytest.raises(BenchError) as err:
         run_report(root, tmp_path / "bad")
@@ -418,7 +419,8 @@ def test_split_draws_are_pooled_with_paired_differences(tmp_path: Path):
             for method, base in (("hpt", 9), ("modp", 15)):
                 k = base + 3 * d + seed
                 cells = {"a4:e4": (30, k, k), "a5:e5": (30, k - 6, k - 6)}
-                write_run(root / draw, method, seed, cells, split_hash=f"split{d}")
+                demos = {"a1:e4": "a" * 16, "a2:e5": ("b" if draw == "s0" else "c") * 16}
+                write_run(root / draw, method, seed, cells, split_hash=f"split{d}", demos=demos)
                 avgs[(draw, method, seed)] = np.mean([k / 30, (k - 6) / 30])
     out = tmp_path / "out"
     lb, _ = run_report(root, out)
@@ -433,6 +435,8 @@ def test_split_draws_are_pooled_with_paired_differences(tmp_path: Path):
     md = (out / "leaderboard.md").read_text()
     assert "Pooled over split draws — protocol canonical" in md and "Split draws pooled: `s0`, `s1`" in md
     assert "| modp − hpt | 0.20 [0.20, 0.20] (4) |" in md
+    # the draws trained on two collections of a2:e5 (as on two machines): said over the pooled table
+    assert "in 1 cell(s) (a2:e5)" in md and "a2:e5: `bbbbbbbb` (s0), `cccccccc` (s1) (all draws together)." in md
     data = json.loads((out / "leaderboard.json").read_text())
     assert data["protocols"]["canonical"]["draw_pooled"]["paired"]["modp - hpt"]["cross-domain"]["value"] == (
         pytest.approx(6 / 30)

@@ -381,3 +381,15 @@ def test_demos_fingerprint_follows_the_actions_and_seeds_not_the_dict_order():
     per_cell = cell_fingerprints(moved)
     assert list(per_cell) == ["a1:e4", "a5:e5"] and per_cell["a1:e4"] == cell_fingerprints(base)["a1:e4"]
     assert per_cell["a5:e5"] != cell_fingerprints(base)["a5:e5"] and len(per_cell["a5:e5"]) == 16
+
+
+def test_provenance_names_the_cpu_and_its_vector_extensions(tmp_path):
+    """A collection that differs between machines with the same packages is traced by the CPU each run records."""
+    from modp_bench.provenance import cpu_model
+
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nmodel name\t: AMD EPYC\nflags\t\t: fpu sse2 avx2 fma avx512f\n\nprocessor\t: 1\n")
+    assert cpu_model(str(info)) == "AMD EPYC (avx512f, avx2, fma)"
+    info.write_text("processor\t: 0\nmodel name\t: Some CPU\n")
+    assert cpu_model(str(info)) == "Some CPU"
+    assert cpu_model(str(tmp_path / "absent")) == ""

@@ -134,11 +134,23 @@ def demos_note(runs: Sequence[RunRecord]) -> str:
     unrecorded = sorted({r.method for r in runs if not r.demos})
     tail = f"; the runs of {', '.join(unrecorded)} record none" if unrecorded else ""
     if differ:
+        which = "; ".join(f"{c}: {_fingerprint_users(recorded, c)}" for c in differ)
         return (
             f"Demonstrations differ between the pooled runs in {len(differ)} cell(s) ({', '.join(differ)}): "
-            f"they trained on different collections (provenance.demos){tail}."
+            f"they trained on different collections (provenance.demos){tail}. {which}."
         )
     return f"Demonstrations: the {len(recorded)} run(s) that record them trained on the same collection{tail}."
+
+
+def _fingerprint_users(runs: Sequence[RunRecord], cell: str) -> str:
+    """Each fingerprint of ``cell`` among ``runs`` with the split draws (in a root of one draw, the method and
+    seed) whose runs trained on it: ``4da7f16c (s0), 59081fea (s1, s2)``."""
+    users: dict[str, set[str]] = {}
+    for r in runs:
+        if cell in r.demos:
+            users.setdefault(r.demos[cell], set()).add(r.draw or f"{r.method} seed {r.seed}")
+    ordered = sorted(users.items(), key=lambda x: sorted(x[1]))
+    return ", ".join(f"`{fp[:8]}` ({', '.join(sorted(keys))})" for fp, keys in ordered)
 
 
 def ablation_table(protocol: str, ablation: Mapping[str, Any], blocks: Sequence[Block]) -> Table:
@@ -273,9 +285,10 @@ def _est_n(est: Estimate, n: int) -> str:
     return f"{format_estimate(est)} ({n})"
 
 
-def draw_tables(protocol: str, pooled: Mapping[str, Any]) -> list[Table | str]:
+def draw_tables(protocol: str, pooled: Mapping[str, Any], runs: Sequence[RunRecord]) -> list[Table | str]:
     """The runs pooled over split draws: each method's mean held-out average per group over its (draw, seed)
-    runs, and the paired differences MoDP − HPT and MoDP − hpt-equal-steps over the runs both made."""
+    runs, the paired differences MoDP − HPT and MoDP − hpt-equal-steps over the runs both made, and whether
+    ``runs`` (the pooled ones) trained on the same demonstrations."""
     groups = list(pooled["groups"])
     draws = ", ".join(f"`{d}`" for d in pooled["draws"])
     items: list[Table | str] = [
@@ -300,6 +313,8 @@ def draw_tables(protocol: str, pooled: Mapping[str, Any]) -> list[Table | str]:
         notes = ["Paired over the (draw, seed) runs both methods made; n pairs in brackets."]
         items.append(Table(f"Paired differences over split draws — protocol {protocol}", ["Difference", *cols[1:]],
                            prow, notes))  # fmt: skip
+    if demos := demos_note(runs):
+        items.append(f"{demos.removesuffix('.')} (all draws together).")
     return items
 
 
@@ -335,7 +350,7 @@ def render_sections(lb: Leaderboard) -> list[tuple[str, list[Table | str]]]:
     for protocol, info in lb.protocols.items():
         items: list[Table | str] = []
         if protocol in lb.draw_pooled:
-            items += draw_tables(protocol, lb.draw_pooled[protocol])
+            items += draw_tables(protocol, lb.draw_pooled[protocol], lb.draw_runs[protocol])
         if protocol in lb.draw_missing:
             items += draw_missing_lines(protocol, lb.draw_missing[protocol], lb.runs_root)
         for b in info["blocks"]:

@@ -185,6 +185,8 @@ class Leaderboard:
     draw_pooled: dict[str, dict[str, Any]] = field(default_factory=dict)
     #: protocol -> the (draw, seed) runs missing from a runs root of split draws (:func:`missing_over_draws`)
     draw_missing: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
+    #: protocol -> the complete runs that ``draw_pooled`` pooled
+    draw_runs: dict[str, list[RunRecord]] = field(default_factory=dict)
 
 
 #: The paired differences the draw-pooled view reports: (method, baseline).
@@ -371,12 +373,12 @@ def build_leaderboard(runs_root: Path, splits_dir: Path = Path("splits")) -> Lea
             "ablation": _ablation(blocks),
         }
     sweeps = {p: [s for folder in draws.values() for s in read_sweeps(folder, p)] for p in protocols}
-    draw_pooled = {}
+    draw_pooled, draw_runs = {}, {}
     for protocol in protocols:
         done = [r for r in records if r.protocol == protocol and r.complete]
         if len({r.draw for r in done}) > 1:
-            draw_pooled[protocol] = pool_draws(done)
-    return Leaderboard(runs_root, protocols, apart, incomplete, sweeps, draw_pooled, draw_missing)
+            draw_pooled[protocol], draw_runs[protocol] = pool_draws(done), done
+    return Leaderboard(runs_root, protocols, apart, incomplete, sweeps, draw_pooled, draw_missing, draw_runs)
 
 
 def _ablation(blocks: Sequence[Block]) -> dict[str, Any] | None:
