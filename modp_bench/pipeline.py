@@ -117,16 +117,26 @@ def load_pretrained_trunk(policy: torch.nn.Module, path: Path, console: Console)
     console.print(f"--init: loaded {len(own)} trunk tensors from {path}{note}")
 
 
-def check_init(init: Path | None) -> None:
-    """``--init PATH`` exists and holds trunk weights (read before anything is written)."""
+def check_init(init: Path | None) -> str | None:
+    """``--init PATH`` exists and holds trunk weights (read before anything is written); the trunk's digest
+    (SHA-256 of its tensors' names and values, first 16 hex), which the run records as ``init_digest`` so that
+    a run is never resumed, nor its seeds pooled unnoticed, on another trunk saved at the same path."""
     if init is None:
-        return
+        return None
     if not Path(init).is_file():
         raise BenchError("file not found", init, "--init")
+    import hashlib
+
     from .checkpoint import load_checkpoint
 
-    if not trunk_state_from(load_checkpoint(init))[0]:
+    state = trunk_state_from(load_checkpoint(init))[0]
+    if not state:
         raise BenchError("no trunk weights found (expected HPT 'trunk.blocks.*' or a modp-bench checkpoint)", init)
+    digest = hashlib.sha256()
+    for name in sorted(state):
+        digest.update(name.encode())
+        digest.update(state[name].detach().cpu().contiguous().numpy().tobytes())
+    return digest.hexdigest()[:16]
 
 
 def build_policy(

@@ -146,7 +146,7 @@ class GridSuite:
                 interface.agent_key(a), interface.env_key(e)  # an agent family or env the interface lacks
         eval_cells = parse_eval_cells(cfg.eval.cells, list(split.test), grid, method_file)
         dev = resolve_device(request.device)
-        check_init(request.init)
+        init_digest = check_init(request.init)
         demos = Path(request.demos) if request.demos is not None else DEFAULT_DEMOS
         cfg = cfg.with_run(
             protocol=protocol,
@@ -154,6 +154,7 @@ class GridSuite:
             seed=int(request.seed),
             init=str(request.init) if request.init is not None else None,
             freeze_trunk=bool(request.freeze_trunk),
+            **({"init_digest": init_digest} if init_digest else {}),
             grid={"name": grid.name, "hash": grid.hash()},
             split={
                 "hash": split.split_hash(),

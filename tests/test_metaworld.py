@@ -289,6 +289,7 @@ def test_trunk_pretrained_here_initialises_a_frozen_finetune(tmp_path):
 
     from modp_bench.checkpoint import load_checkpoint
     from modp_bench.metaworld_suite.collect import collect_cmd
+    from modp_bench.pipeline import check_init
 
     demos = tmp_path / "demos"
     collect_cmd("reach-v3,door-open-v3", 2, 1, demos)
@@ -302,10 +303,18 @@ def test_trunk_pretrained_here_initialises_a_frozen_finetune(tmp_path):
         run_dir = tmp_path / "runs" / "finetune" / method / "seed0"
         cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
         assert cfg["init"] == str(trunk) and cfg["freeze_trunk"] is True
+        assert cfg["init_digest"] == check_init(trunk)  # the trunk's weights, not just its path
         assert json.loads((run_dir / "metrics.json").read_text())["mode"] == "finetune"
     before = {k: v for k, v in load_checkpoint(trunk)["model"].items() if k.startswith("trunk.")}
     after = load_checkpoint(tmp_path / "runs" / "finetune" / "hpt" / "seed0" / "checkpoint.pt")["model"]
     assert before and all(torch.equal(v, after[k]) for k, v in before.items())
+    # another trunk saved at the same path (pretrained again, on another machine): the run is not taken as done
+    ckpt = torch.load(trunk, weights_only=True)
+    name = next(k for k in ckpt["model"] if k.startswith("trunk."))
+    ckpt["model"][name] = ckpt["model"][name] + 1.0
+    torch.save(ckpt, trunk)
+    r = run_cli("run", "--suite", "metaworld", "--method", "hpt", *ft, *small, cwd=tmp_path)
+    assert r.returncode != 0 and "init_digest" in r.stderr, r.stderr[-2000:]
 
 
 def test_a_method_file_s_metaworld_section_goes_over_the_recipe(tmp_path, monkeypatch):

@@ -271,6 +271,17 @@ def test_finetune_label_follows_each_runs_init(tmp_path: Path, inits: list[str],
     assert {r["label"] for r in _csv(text) if r["method"] == "hpt" and r["mode"] == "finetune"} == {label}
 
 
+def test_finetune_note_tells_two_trunks_of_one_file_apart(tmp_path: Path) -> None:
+    """Seeds pretrained again at the same path (another session's machine) record other weights: the note shows both."""
+    _torch_file(tmp_path / "ours" / "checkpoint.pt", ours=True)
+    for seed, digest in enumerate(("a" * 16, "a" * 16, "b" * 16)):
+        cfg = {"init": str(tmp_path / "ours" / "checkpoint.pt"), "freeze_trunk": True, "init_digest": digest}
+        _write_run(tmp_path / "runs", "finetune", "hpt", seed, _counts(seed, 5), cfg)
+    _, md, _ = _run_report(tmp_path)
+    note = next(line for line in md.splitlines() if line.startswith("- HPT finetune (trunk pretrained here): trunk "))
+    assert f"weights `{'a' * 16}`) in seeds 0,1" in note and f"weights `{'b' * 16}`) in seed 2" in note
+
+
 TABLE3 = ("modp", "modp-no-aepd-loss", "modp-no-agent-env-prototypes", "modp-no-policy-prototypes")
 ABLATION_CFG = {
     "modp-no-aepd-loss": {"modp": {"aepd_loss": False}},

@@ -358,6 +358,14 @@ def test_init_loads_an_official_format_trunk_and_rejects_a_mismatch(tmp_path: Pa
         if not k.startswith("ln_f."):
             assert torch.equal(target.trunk.state_dict()[k], v), k
     assert torch.equal(target.trunk.ln_f.weight, ln_f)
+    # the digest a run records of its trunk: the same for the same weights, another for others
+    from modp_bench.pipeline import check_init
+
+    torch.save(_hpt_format_trunk(donor.trunk), tmp_path / "copy.pth")
+    assert check_init(path) == check_init(tmp_path / "copy.pth") and len(check_init(path)) == 16
+    torch.manual_seed(3)
+    torch.save(_hpt_format_trunk(HPTPolicy(ModelConfig(n_blocks=2), *dims).trunk), tmp_path / "other.pth")
+    assert check_init(tmp_path / "other.pth") != check_init(path) and check_init(None) is None
     # a full policy state dict ("trunk.trunk.") and our own checkpoint format load the same way
     torch.save({"state_dict": _hpt_format_trunk(donor.trunk, "trunk.trunk.")}, tmp_path / "full.pth")
     load_pretrained_trunk(HPTPolicy(ModelConfig(n_blocks=2), *dims), tmp_path / "full.pth", Console(quiet=True))

@@ -152,7 +152,8 @@ def trunk_origin(cfg: dict[str, Any], cache: dict[str, tuple[bool, str]] | None 
     """A run's trunk from its config.yaml: ``init`` (the file or None), ``freeze_trunk``, and ``here``: whether the
     file is a modp-bench checkpoint (``CHECKPOINT_FORMAT``), i.e. a trunk pretrained by this project and not HPT-Base.
     A file that is gone is judged by its name (``checkpoint.pt``: a modp-bench run's checkpoint); ``evidence`` says
-    which. ``cache`` maps a path already read to its answer (one load per trunk file per report)."""
+    which, and the digest of the weights the run loaded (``init_digest``), so runs of one file that started from two
+    trunks are told apart. ``cache`` maps a path already read to its answer (one load per trunk file per report)."""
     from ..checkpoint import CHECKPOINT, CHECKPOINT_FORMAT, load_checkpoint
 
     init, frozen = cfg.get("init"), bool(cfg.get("freeze_trunk"))
@@ -173,6 +174,8 @@ def trunk_origin(cfg: dict[str, Any], cache: dict[str, tuple[bool, str]] | None 
         evidence = f"file not found; {'named' if here else 'not named'} {CHECKPOINT}"
     if cache is not None:
         cache[key] = (here, evidence)
+    if cfg.get("init_digest"):  # the trunk's weights as the run loaded them (runs older than the key lack it)
+        evidence += f", weights `{cfg['init_digest']}`"
     return {"init": str(init), "freeze_trunk": frozen, "here": here, "evidence": evidence}
 
 

@@ -146,7 +146,7 @@ class MetaWorldSuite:
         names = parse_tasks(request.tasks)
         if request.freeze_trunk and request.init is None:
             raise BenchError("--freeze-trunk needs a pretrained trunk: give --init PATH", None, "--freeze-trunk")
-        check_init(request.init)
+        init_digest = check_init(request.init)
         dev = resolve_device(request.device)
         check_installed(names)
         demos = Path(request.demos) if request.demos is not None else DEFAULT_DEMOS
@@ -164,6 +164,7 @@ class MetaWorldSuite:
             agent=AGENT_ID,
             init=str(request.init) if request.init is not None else None,
             freeze_trunk=bool(request.freeze_trunk),
+            **({"init_digest": init_digest} if init_digest else {}),
             demos_per_task=n_demos,
             demos=str(demos),
             device=str(dev),
