@@ -581,6 +581,8 @@ def _base_run(
     """The base run of a method with ``base_method:`` (MoDP's π_base; any other policy continues a run of its
     own policy) and its folder: the finished run of the same suite, group or mode and seed, run first when it is
     not complete, with the same options and the ``--set`` overrides that are not the method's own sections."""
+    from .checkpoint import CHECKPOINT
+
     cfg = plan.cfg
     base_method = str(cfg.base_method)
     if base_method in (*request.chain, request.method):
@@ -590,6 +592,12 @@ def _base_run(
     base_dir = suite.run_dir(base_request)
     if complete_metrics(base_dir) is None:
         console.print(f"{cfg.method} needs its base run: running {base_method} first ({base_dir})")
+    elif not (base_dir / CHECKPOINT).is_file():  # a run folder committed without its (git-ignored) checkpoint
+        raise BenchError(
+            f"{cfg.method} continues the weights of the complete {base_method} run in {base_dir}, whose checkpoint "
+            f"is not there (checkpoints are not committed): delete {base_dir} to train it again",
+            base_dir / CHECKPOINT,
+        )
     # a complete base run is checked like any run (its config must be the one these options resolve to)
     run(suite, base_request, console, progress)
     suite.check_base(plan, base_dir)

@@ -5,6 +5,7 @@ test, its resumption after a SIGKILL, and the expert through the same harness.""
 from __future__ import annotations
 
 import json
+import shutil
 import signal
 from pathlib import Path
 
@@ -263,6 +264,13 @@ def test_tiny_end_to_end_run_resume_and_expert(tiny, tmp_path: Path) -> None:
     clash = run_cli(*run_args(tiny), *TINY[:-2])  # parallel_envs differs
     assert clash.returncode == 2 and "different config" in clash.stderr
     assert json.loads((run_a / "metrics.json").read_text()) == m
+
+    # a complete base run committed without its (git-ignored) checkpoint: MoDP says so and writes nothing
+    bare = tmp_path / "bare"
+    shutil.copytree(run_a, bare / "canonical" / "cross-domain" / "hpt" / "seed0", ignore=shutil.ignore_patterns("*.pt"))
+    gone = run_cli(*run_args(tiny, "modp", out=bare), *TINY)
+    assert gone.returncode == 2 and "whose checkpoint is not there" in gone.stderr, gone.stderr[-2000:]
+    assert not (bare / "canonical" / "cross-domain" / "modp").exists()
 
     # B: killed (SIGKILL) after step 5 -- the last checkpoint is step 3 -- then rerun
     out_b = tmp_path / "runs_b"
