@@ -422,6 +422,8 @@ def test_split_draws_are_pooled_with_paired_differences(tmp_path: Path):
                 demos = {"a1:e4": "a" * 16, "a2:e5": ("b" if draw == "s0" else "c") * 16}
                 write_run(root / draw, method, seed, cells, split_hash=f"split{d}", demos=demos)
                 avgs[(draw, method, seed)] = np.mean([k / 30, (k - 6) / 30])
+    for draw in ("s0", "s1"):  # each draw's sweep record, where board_sweep.sh writes it
+        (root / draw / "canonical" / "sweeps.jsonl").write_text(json.dumps({"wall_s": 60, "command": draw}) + "\n")
     out = tmp_path / "out"
     lb, _ = run_report(root, out)
     pooled = lb.draw_pooled["canonical"]
@@ -436,6 +438,11 @@ def test_split_draws_are_pooled_with_paired_differences(tmp_path: Path):
     assert "Pooled over split draws — protocol canonical" in md and "Split draws pooled: `s0`, `s1`" in md
     assert "| modp − hpt | 0.20 [0.20, 0.20] (4) |" in md
     # the draws trained on two collections of a2:e5 (as on two machines): said over the pooled table
+    sweeps = ", ".join(str(root / d / "canonical" / "sweeps.jsonl") for d in ("s0", "s1"))
+    assert (
+        f"Sweep wall time: 0:02:00 (h:mm:ss) over 2 `modp-bench sweep` invocation(s) that ran 0 run(s), from {sweeps};"
+        in md
+    )
     assert "in 1 cell(s) (a2:e5)" in md and "a2:e5: `bbbbbbbb` (s0), `cccccccc` (s1) (all draws together)." in md
     data = json.loads((out / "leaderboard.json").read_text())
     assert data["protocols"]["canonical"]["draw_pooled"]["paired"]["modp - hpt"]["cross-domain"]["value"] == (

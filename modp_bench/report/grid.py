@@ -208,7 +208,7 @@ def sweep_lines(lb: Leaderboard, protocol: str, blocks: Sequence[Block]) -> list
         ran = sum(1 for s in sweeps for j in s.get("jobs", []) if j.get("status") in ("done", "failed"))
         lines.append(
             f"Sweep wall time: {_fmt_s(total)} (h:mm:ss) over {len(sweeps)} `modp-bench sweep` invocation(s) "
-            f"that ran {ran} run(s), from {lb.runs_root / protocol / 'sweeps.jsonl'}; "
+            f"that ran {ran} run(s), from {', '.join(map(str, lb.sweep_files.get(protocol, [])))}; "
             f"last: `{sweeps[-1].get('command', '?')}` at {sweeps[-1].get('started', '?')}."
         )
     compute = sum(r.timing.get("train_s", 0.0) + r.timing.get("eval_s", 0.0) for b in blocks for r in b.runs)

@@ -187,6 +187,8 @@ class Leaderboard:
     draw_missing: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
     #: protocol -> the complete runs that ``draw_pooled`` pooled
     draw_runs: dict[str, list[RunRecord]] = field(default_factory=dict)
+    #: protocol -> the ``sweeps.jsonl`` files ``sweeps`` was read from (one per split draw in a root of draws)
+    sweep_files: dict[str, list[Path]] = field(default_factory=dict)
 
 
 #: The paired differences the draw-pooled view reports: (method, baseline).
@@ -373,12 +375,15 @@ def build_leaderboard(runs_root: Path, splits_dir: Path = Path("splits")) -> Lea
             "ablation": _ablation(blocks),
         }
     sweeps = {p: [s for folder in draws.values() for s in read_sweeps(folder, p)] for p in protocols}
+    sweep_files = {p: [f for d in draws.values() if (f := d / p / "sweeps.jsonl").is_file()] for p in protocols}
     draw_pooled, draw_runs = {}, {}
     for protocol in protocols:
         done = [r for r in records if r.protocol == protocol and r.complete]
         if len({r.draw for r in done}) > 1:
             draw_pooled[protocol], draw_runs[protocol] = pool_draws(done), done
-    return Leaderboard(runs_root, protocols, apart, incomplete, sweeps, draw_pooled, draw_missing, draw_runs)
+    return Leaderboard(
+        runs_root, protocols, apart, incomplete, sweeps, draw_pooled, draw_missing, draw_runs, sweep_files
+    )
 
 
 def _ablation(blocks: Sequence[Block]) -> dict[str, Any] | None:
