@@ -450,6 +450,18 @@ def test_split_draws_are_pooled_with_paired_differences(tmp_path: Path):
     )
 
 
+def test_a_group_without_runs_in_a_root_of_draws_takes_its_cells_from_a_draw_s_split(tmp_path: Path):
+    root = tmp_path / "runs"
+    cells = {"a4:e4": (30, 3, 3), "a4:e5": (30, 4, 4), "a5:e4": (30, 5, 5), "a5:e5": (30, 6, 6)}
+    for draw in ("s0", "s1"):
+        write_run(root / draw, "hpt", 0, cells, protocol="block", split_hash=f"split{draw}")
+    run_report(root, tmp_path / "out")
+    md = (tmp_path / "out" / "leaderboard.md").read_text()
+    want = yaml.safe_load((REPO_ROOT / "splits/draws/s0/block/in-domain.yaml").read_text())["test"]
+    assert f"No runs yet; held-out cells from {REPO_ROOT / 'splits/draws/s0/block/in-domain.yaml'}." in md
+    assert all(f"| {a}:{e} " in md or f"{a}:{e} |" in md for a, e in want)
+
+
 def test_a_root_of_split_draws_lists_its_missing_draw_seed_runs(tmp_path: Path):
     """Missing runs of a root of split draws are (draw, seed) pairs, each with a command that names the draw's
     splits and folder; no block expects the default seeds of one draw."""

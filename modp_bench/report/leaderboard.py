@@ -140,6 +140,11 @@ def draw_splits_option(protocol: str, draw: str) -> str:
     return f" --splits splits/draws/{draw}" if draw and protocol != "paper" else ""
 
 
+def _draw_splits_dir(protocol: str, draw: str, splits_dir: Path) -> Path:
+    """The split folder of a draw (:func:`draw_splits_option`); ``splits_dir`` for no draw and the paper protocol."""
+    return splits_dir / "draws" / draw if draw and protocol != "paper" else splits_dir
+
+
 def _run_command(
     method: str, group: str, protocol: str, seed: int, block: Block | None, runs_root: Path, draw: str = ""
 ) -> str:
@@ -310,9 +315,12 @@ def build_leaderboard(runs_root: Path, splits_dir: Path = Path("splits")) -> Lea
             main_runs = by_split.get(split, [])
             if main_runs:
                 cells, source = _block_cells(main_runs), "runs"
-            else:
-                cells = _split_file_cells(protocol, g, splits_dir)
-                source = f"{splits_dir / protocol / (g + '.yaml')}" if cells else "none"
+            else:  # in a root of draws, the first draw's split file that has the group
+                cells, source = [], "none"
+                for sdir in dict.fromkeys(_draw_splits_dir(protocol, d, splits_dir) for d in draws):
+                    if cells := _split_file_cells(protocol, g, sdir):
+                        source = str(sdir / protocol / f"{g}.yaml")
+                        break
             grid_hash, code, profile = cohort if cohort else ("", "", "")
             block = Block(protocol, g, grid_hash, split, code, profile, cells, main_runs, True, source)
             by_method: dict[str, list[RunRecord]] = {}
