@@ -840,6 +840,36 @@ def test_sigterm_to_a_parallel_collect_stops_its_workers_and_leaves_resumable_st
         assert not (demos / f"{stem}.partial").exists()
 
 
+@pytest.mark.sim
+def test_sigterm_to_a_parallel_experts_run_stops_its_workers_and_writes_nothing(tiny, tmp_path: Path) -> None:
+    """``kill -TERM`` to ``experts --workers 2``: forwarded to both workers, exit 143 with one line, no worker
+    left simulating, and no experts.md / experts.csv of a half-done run."""
+    if not Path(f"/proc/{os.getpid()}/task/{os.getpid()}/children").exists():
+        pytest.skip("needs /proc/<pid>/task/<tid>/children to find the workers")
+    out = tmp_path / "experts"
+    cmd = [
+        sys.executable, "-m", "modp_bench", "experts", "--workers", "2", "--cells", "a4:e4,a5:e4",
+        "--episodes", "200", "--out", str(out), "--grid", str(tiny["grid"]),
+    ]  # fmt: skip
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MODP_THREADS": "1"}
+    parent = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 300
+    while len(_descendants(parent.pid)) < 3:  # the queue's manager and the two workers (spawned on submit)
+        assert parent.poll() is None and time.monotonic() < deadline, parent.communicate()
+        time.sleep(0.2)
+    time.sleep(2)
+    workers = _descendants(parent.pid)
+    parent.send_signal(signal.SIGTERM)
+    _out, err = parent.communicate(timeout=120)
+    assert parent.returncode == 143 and "Traceback" not in err, err[-3000:]
+    assert "experts: SIGTERM, sent on to 2 worker(s)" in err, err[-3000:]
+    deadline = time.monotonic() + 30
+    while any(_alive(p) for p in workers) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not [p for p in workers if _alive(p)], "processes still running after the parent's SIGTERM"
+    assert not (out / "experts.md").exists() and not (out / "experts.csv").exists()
+
+
 # -- values the environment, the seed list, a trunkless policy or a hand-edited metrics.json bring -----------------
 def test_a_bad_modp_threads_is_one_line_before_any_command(tmp_path: Path) -> None:
     for value in ("0", "-1", "abc"):
