@@ -19,13 +19,15 @@ from pathlib import Path
 
 from modp_bench import provenance
 from modp_bench.grid.config import load_grid
+from modp_bench.report.leaderboard import HEADROOM_BAND
 from modp_bench.report.paper import GROUP_ORDER
 from modp_bench.splits import make_split
 
 INTERFACES = ("shared", "per-agent", "proprio")
 PROTOCOLS = ("canonical", "paper", "block")
 METHODS = ("hpt", "mlp", "oracle")
-LOW, HIGH, ORACLE_BAR = 0.15, 0.85, 0.9
+LOW, HIGH = HEADROOM_BAND
+ORACLE_BAR = 0.9
 #: The headroom a board needs to rank methods at the paper's margins (the issue's bar).
 MIN_HEADROOM = 0.3
 

@@ -450,6 +450,24 @@ def test_split_draws_are_pooled_with_paired_differences(tmp_path: Path):
     )
 
 
+def test_the_report_reads_the_headroom_rule_on_its_main_tables(tmp_path: Path):
+    root = tmp_path / "runs"
+    # HPT at 3, 4.5 (the band's edges: inside), 25.5 (edge) and 26 of 30 in two groups
+    write_run(root, "hpt", 0, {"a4:e4": (30, 3, 3), "a5:e5": (30, 4, 4)}, group="cross-domain")
+    write_run(root, "hpt", 1, {"a4:e4": (30, 6, 6), "a5:e5": (30, 5, 5)}, group="cross-domain")
+    write_run(root, "hpt", 0, {"a4:e1": (30, 26, 26), "a5:e2": (30, 25, 25)}, group="cross-agent")
+    write_run(root, "mlp", 0, {"a4:e1": (30, 15, 15), "a5:e2": (30, 15, 15)}, group="cross-agent")
+    lb, _ = run_report(root, tmp_path / "out")
+    md = (tmp_path / "out" / "leaderboard.md").read_text()
+    assert (
+        "HPT's pooled success_once lies in [0.15, 0.85] in 3 of the 4 held-out cells of the tables below "
+        "(Cross-Agent-Domain 1/2, Cross-Domain 2/2)." in md
+    )
+    room = json.loads((tmp_path / "out" / "leaderboard.json").read_text())["protocols"]["canonical"]["headroom"]
+    assert room["mid_cells"] == 3 and room["groups"] == {"cross-agent": [1, 2], "cross-domain": [2, 2]}
+    assert rp.headroom(lb.protocols["canonical"]["blocks"], "mlp")["mid_cells"] == 2
+
+
 def test_a_group_without_runs_in_a_root_of_draws_takes_its_cells_from_a_draw_s_split(tmp_path: Path):
     root = tmp_path / "runs"
     cells = {"a4:e4": (30, 3, 3), "a4:e5": (30, 4, 4), "a5:e4": (30, 5, 5), "a5:e5": (30, 6, 6)}

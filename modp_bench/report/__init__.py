@@ -8,13 +8,14 @@ MetaWorld's is :func:`modp_bench.metaworld_suite.report.report_metaworld`. Stati
 """
 
 from .grid import report_grid
-from .leaderboard import Block, Leaderboard, MethodResult, build_leaderboard
+from .leaderboard import HEADROOM_BAND, Block, Leaderboard, MethodResult, build_leaderboard, headroom
 from .paper import ABLATIONS, GROUP_ORDER, GROUP_TITLES, PAPER_TABLE2, TABLE3_ROWS
 from .runs import RunRecord, discover_runs, load_run
 
 __all__ = [
     "ABLATIONS",
     "GROUP_ORDER",
+    "HEADROOM_BAND",
     "GROUP_TITLES",
     "PAPER_TABLE2",
     "TABLE3_ROWS",
@@ -24,6 +25,7 @@ __all__ = [
     "RunRecord",
     "build_leaderboard",
     "discover_runs",
+    "headroom",
     "load_run",
     "report_grid",
 ]

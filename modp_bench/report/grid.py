@@ -20,6 +20,7 @@ from .leaderboard import (
     build_leaderboard,
     draw_splits_option,
     group_order,
+    headroom,
     method_order,
 )
 from .paper import ABLATIONS, GROUP_TITLES, NOT_COMPARABLE, PAPER_TABLE2, REFERENCE_METHODS, TABLE3_ROWS
@@ -344,6 +345,19 @@ def draw_missing_lines(protocol: str, missing: Sequence[Mapping[str, Any]], runs
     return lines
 
 
+def headroom_line(blocks: Sequence[Block]) -> str:
+    """The headroom rule read on the main tables (:func:`leaderboard.headroom`); empty without HPT runs."""
+    room = headroom(blocks)
+    if room is None:
+        return ""
+    low, high = room["band"]
+    per = ", ".join(f"{GROUP_TITLES.get(g, g)} {k}/{n}" for g, (k, n) in room["groups"].items())
+    return (
+        f"Room to move (docs/interface.md, the headroom rule): HPT's pooled success_once lies in [{low:.2f}, "
+        f"{high:.2f}] in {room['mid_cells']} of the {room['cells']} held-out cells of the tables below ({per})."
+    )
+
+
 def render_sections(lb: Leaderboard) -> list[tuple[str, list[Table | str]]]:
     """(heading, [tables and text lines]) in document order; shared by the Markdown file and the terminal."""
     sections: list[tuple[str, list[Table | str]]] = []
@@ -353,6 +367,8 @@ def render_sections(lb: Leaderboard) -> list[tuple[str, list[Table | str]]]:
             items += draw_tables(protocol, lb.draw_pooled[protocol], lb.draw_runs[protocol])
         if protocol in lb.draw_missing:
             items += draw_missing_lines(protocol, lb.draw_missing[protocol], lb.runs_root)
+        if room := headroom_line(info["blocks"]):
+            items.append(room)
         for b in info["blocks"]:
             items.append(block_table(b, f"{GROUP_TITLES.get(b.group, b.group)} — protocol {protocol}"))
         if info["ablation"] is not None:
@@ -586,6 +602,7 @@ def json_payload(lb: Leaderboard) -> dict[str, Any]:
                 for s in lb.sweeps.get(protocol, [])
             ],
         }
+        protocols[protocol]["headroom"] = headroom(info["blocks"])
         if protocol in lb.draw_pooled:
             protocols[protocol]["draw_pooled"] = _draws_json(lb.draw_pooled[protocol])
         if protocol in lb.draw_missing:

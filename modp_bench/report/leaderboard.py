@@ -113,6 +113,28 @@ def pool_method(method: str, runs: Sequence[RunRecord], cells: Sequence[str]) ->
     )
 
 
+#: The headroom rule's band (docs/interface.md, "The informative setting: a headroom rule"): a held-out cell where
+#: HPT succeeds in between these leaves room for a better method to show and a worse one to fall.
+HEADROOM_BAND = (0.15, 0.85)
+
+
+def headroom(blocks: Sequence[Block], method: str = "hpt") -> dict[str, Any] | None:
+    """How many held-out cells of ``blocks`` (the main tables) have ``method``'s pooled success_once inside
+    :data:`HEADROOM_BAND`, in all and per group; None when ``method`` has no run in them."""
+    low, high = HEADROOM_BAND
+    groups: dict[str, list[int]] = {}
+    for b in blocks:
+        res = b.results.get(method)
+        if res is None:
+            continue
+        rates = [c["successes_once"] / c["episodes"] for c in res.cells.values() if c["episodes"]]
+        groups[b.group] = [sum(low <= x <= high for x in rates), len(rates)]
+    if not groups:
+        return None
+    mid, cells = (sum(v[i] for v in groups.values()) for i in (0, 1))
+    return {"method": method, "band": [low, high], "mid_cells": mid, "cells": cells, "groups": groups}
+
+
 def _split_file_cells(protocol: str, group: str, splits_dir: Path) -> list[str]:
     """Held-out cells from the committed split file, for a group without any run (columns of empty rows)."""
     import yaml
