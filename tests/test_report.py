@@ -443,6 +443,8 @@ def test_split_draws_are_pooled_with_paired_differences(tmp_path: Path):
         f"Sweep wall time: 0:02:00 (h:mm:ss) over 2 `modp-bench sweep` invocation(s) that ran 0 run(s), from {sweeps};"
         in md
     )
+    # the headroom rule over both draws' tables (the other draw's block is shown apart for its split hash)
+    assert "in 3 of the 4 (draw, held-out cell) pairs of the per-draw tables below (Cross-Domain 3/4)." in md
     assert "in 1 cell(s) (a2:e5)" in md and "a2:e5: `bbbbbbbb` (s0), `cccccccc` (s1) (all draws together)." in md
     data = json.loads((out / "leaderboard.json").read_text())
     assert data["protocols"]["canonical"]["draw_pooled"]["paired"]["modp - hpt"]["cross-domain"]["value"] == (

@@ -345,16 +345,30 @@ def draw_missing_lines(protocol: str, missing: Sequence[Mapping[str, Any]], runs
     return lines
 
 
-def headroom_line(blocks: Sequence[Block]) -> str:
-    """The headroom rule read on the main tables (:func:`leaderboard.headroom`); empty without HPT runs."""
-    room = headroom(blocks)
+def room_blocks(lb: Leaderboard, protocol: str) -> list[Block]:
+    """The blocks the headroom rule is read on: the protocol's main tables, and in a root of split draws every
+    other draw's tables too (the blocks shown apart for their split hash alone)."""
+    blocks = list(lb.protocols[protocol]["blocks"])
+    if protocol in lb.draw_pooled:
+        blocks += [b for b in lb.apart if b.protocol == protocol and b.differs == ["split hash"]]
+    return blocks
+
+
+def headroom_line(lb: Leaderboard, protocol: str) -> str:
+    """The headroom rule read on :func:`room_blocks` (:func:`leaderboard.headroom`); empty without HPT runs."""
+    room = headroom(room_blocks(lb, protocol))
     if room is None:
         return ""
     low, high = room["band"]
     per = ", ".join(f"{GROUP_TITLES.get(g, g)} {k}/{n}" for g, (k, n) in room["groups"].items())
+    where = (
+        "(draw, held-out cell) pairs of the per-draw tables below"
+        if protocol in lb.draw_pooled
+        else "held-out cells of the tables below"
+    )
     return (
         f"Room to move (docs/interface.md, the headroom rule): HPT's pooled success_once lies in [{low:.2f}, "
-        f"{high:.2f}] in {room['mid_cells']} of the {room['cells']} held-out cells of the tables below ({per})."
+        f"{high:.2f}] in {room['mid_cells']} of the {room['cells']} {where} ({per})."
     )
 
 
@@ -367,7 +381,7 @@ def render_sections(lb: Leaderboard) -> list[tuple[str, list[Table | str]]]:
             items += draw_tables(protocol, lb.draw_pooled[protocol], lb.draw_runs[protocol])
         if protocol in lb.draw_missing:
             items += draw_missing_lines(protocol, lb.draw_missing[protocol], lb.runs_root)
-        if room := headroom_line(info["blocks"]):
+        if room := headroom_line(lb, protocol):
             items.append(room)
         for b in info["blocks"]:
             items.append(block_table(b, f"{GROUP_TITLES.get(b.group, b.group)} — protocol {protocol}"))
@@ -602,7 +616,7 @@ def json_payload(lb: Leaderboard) -> dict[str, Any]:
                 for s in lb.sweeps.get(protocol, [])
             ],
         }
-        protocols[protocol]["headroom"] = headroom(info["blocks"])
+        protocols[protocol]["headroom"] = headroom(room_blocks(lb, protocol))
         if protocol in lb.draw_pooled:
             protocols[protocol]["draw_pooled"] = _draws_json(lb.draw_pooled[protocol])
         if protocol in lb.draw_missing:

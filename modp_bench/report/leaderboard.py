@@ -119,8 +119,9 @@ HEADROOM_BAND = (0.15, 0.85)
 
 
 def headroom(blocks: Sequence[Block], method: str = "hpt") -> dict[str, Any] | None:
-    """How many held-out cells of ``blocks`` (the main tables) have ``method``'s pooled success_once inside
-    :data:`HEADROOM_BAND`, in all and per group; None when ``method`` has no run in them."""
+    """How many held-out cells of ``blocks`` (the main tables; in a root of split draws, every draw's) have
+    ``method``'s pooled success_once inside :data:`HEADROOM_BAND`, in all and per group; None when ``method``
+    has no run in them. A cell of two blocks (two draws) counts once per block."""
     low, high = HEADROOM_BAND
     groups: dict[str, list[int]] = {}
     for b in blocks:
@@ -128,7 +129,9 @@ def headroom(blocks: Sequence[Block], method: str = "hpt") -> dict[str, Any] | N
         if res is None:
             continue
         rates = [c["successes_once"] / c["episodes"] for c in res.cells.values() if c["episodes"]]
-        groups[b.group] = [sum(low <= x <= high for x in rates), len(rates)]
+        counts = groups.setdefault(b.group, [0, 0])
+        counts[0] += sum(low <= x <= high for x in rates)
+        counts[1] += len(rates)
     if not groups:
         return None
     mid, cells = (sum(v[i] for v in groups.values()) for i in (0, 1))
