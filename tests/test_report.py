@@ -437,6 +437,7 @@ def test_split_draws_are_pooled_with_paired_differences(tmp_path: Path):
     md = (out / "leaderboard.md").read_text()
     assert "Pooled over split draws — protocol canonical" in md and "Split draws pooled: `s0`, `s1`" in md
     assert "| modp − hpt | 0.20 [0.20, 0.20] (4) |" in md
+    assert "- modp − hpt: pairs where modp is ahead / behind / level: Cross-Domain 4 / 0 / 0." in md
     # the draws trained on two collections of a2:e5 (as on two machines): said over the pooled table
     sweeps = ", ".join(str(root / d / "canonical" / "sweeps.jsonl") for d in ("s0", "s1"))
     assert (
@@ -447,9 +448,8 @@ def test_split_draws_are_pooled_with_paired_differences(tmp_path: Path):
     assert "in 3 of the 4 (draw, held-out cell) pairs of the per-draw tables below (Cross-Domain 3/4)." in md
     assert "in 1 cell(s) (a2:e5)" in md and "a2:e5: `bbbbbbbb` (s0), `cccccccc` (s1) (all draws together)." in md
     data = json.loads((out / "leaderboard.json").read_text())
-    assert data["protocols"]["canonical"]["draw_pooled"]["paired"]["modp - hpt"]["cross-domain"]["value"] == (
-        pytest.approx(6 / 30)
-    )
+    paired = data["protocols"]["canonical"]["draw_pooled"]["paired"]["modp - hpt"]["cross-domain"]
+    assert paired["value"] == pytest.approx(6 / 30) and (paired["ahead"], paired["behind"]) == (4, 0)
 
 
 def test_the_report_reads_the_headroom_rule_on_its_main_tables(tmp_path: Path):

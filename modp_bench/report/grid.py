@@ -312,6 +312,13 @@ def draw_tables(protocol: str, pooled: Mapping[str, Any], runs: Sequence[RunReco
             cells = [_est_n(x["estimate"], len(x["pairs"])) if (x := per_group.get(g)) else MISSING for g in groups]
             prow.append([name.replace(" - ", " − "), *cells])
         notes = ["Paired over the (draw, seed) runs both methods made; n pairs in brackets."]
+        for name, per_group in pooled["paired"].items():
+            first = name.split(" - ")[0]
+            signs = ", ".join(
+                f"{GROUP_TITLES.get(g, g)} {x['ahead']} / {x['behind']} / {len(x['pairs']) - x['ahead'] - x['behind']}"
+                for g, x in per_group.items()
+            )
+            notes.append(f"{name.replace(' - ', ' − ')}: pairs where {first} is ahead / behind / level: {signs}.")
         items.append(Table(f"Paired differences over split draws — protocol {protocol}", ["Difference", *cols[1:]],
                            prow, notes))  # fmt: skip
     if demos := demos_note(runs):
@@ -583,7 +590,15 @@ def _draws_json(pooled: Mapping[str, Any]) -> dict[str, Any]:
             for g, per in pooled["groups"].items()
         },
         "paired": {
-            name: {g: {**x["estimate"].as_dict(), "pairs": [list(k) for k in x["pairs"]]} for g, x in per.items()}
+            name: {
+                g: {
+                    **x["estimate"].as_dict(),
+                    "pairs": [list(k) for k in x["pairs"]],
+                    "ahead": x["ahead"],
+                    "behind": x["behind"],
+                }
+                for g, x in per.items()
+            }
             for name, per in pooled["paired"].items()
         },
     }

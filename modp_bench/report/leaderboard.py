@@ -221,6 +221,9 @@ class Leaderboard:
     sweep_files: dict[str, list[Path]] = field(default_factory=dict)
 
 
+#: Two run averages closer than this are level (the same rates summed in another order).
+LEVEL = 1e-9
+
 #: The paired differences the draw-pooled view reports: (method, baseline).
 PAIRED = (("modp", "hpt"), ("modp", "hpt-equal-steps"))
 
@@ -255,6 +258,9 @@ def pool_draws(runs: Sequence[RunRecord]) -> dict[str, Any]:
                     out["paired"].setdefault(f"{m} - {base}", {})[g] = {
                         "estimate": run_bootstrap_mean(diffs),
                         "pairs": keys,
+                        # the sign of each pair's difference: does it hold on more than one draw?
+                        "ahead": sum(d > LEVEL for d in diffs),
+                        "behind": sum(d < -LEVEL for d in diffs),
                     }
     return out
 
