@@ -49,6 +49,7 @@ def write_run(
     complete: bool = True,
     profile: str = "quick",
     demos: object = None,
+    mechanism: dict | None = None,
 ) -> Path:
     """A run folder as docs/architecture.md fixes it; cells: key -> (episodes, successes_once, successes_at_end)."""
     d = root / protocol / group / method / f"seed{seed}"
@@ -81,6 +82,8 @@ def write_run(
     }
     if demos is not None:
         metrics["provenance"]["demos"] = demos
+    if mechanism is not None:
+        metrics["mechanism"] = mechanism
     (d / "metrics.json").write_text(json.dumps(metrics))
     return d
 
@@ -420,8 +423,14 @@ def test_split_draws_are_pooled_with_paired_differences(tmp_path: Path):
                 k = base + 3 * d + seed
                 cells = {"a4:e4": (30, k, k), "a5:e5": (30, k - 6, k - 6)}
                 demos = {"a1:e4": "a" * 16, "a2:e5": ("b" if draw == "s0" else "c") * 16}
-                write_run(root / draw, method, seed, cells, split_hash=f"split{d}", demos=demos)
+                mech = {"routing_acts": draw == "s1", "learned": {"success": k / 30, "ci95": [0.1, 0.9]}}
+                mech = mech if method == "modp" else None
+                write_run(root / draw, method, seed, cells, split_hash=f"split{d}", demos=demos, mechanism=mech)
                 avgs[(draw, method, seed)] = np.mean([k / 30, (k - 6) / 30])
+    # a Table-3 ablation in one (draw, seed): paired with MoDP where both ran
+    write_run(
+        root / "s0", "modp-no-policy-prototypes", 0, {"a4:e4": (30, 12, 12), "a5:e5": (30, 6, 6)}, split_hash="split0"
+    )
     for draw in ("s0", "s1"):  # each draw's sweep record, where board_sweep.sh writes it
         (root / draw / "canonical" / "sweeps.jsonl").write_text(json.dumps({"wall_s": 60, "command": draw}) + "\n")
     out = tmp_path / "out"
@@ -438,12 +447,20 @@ def test_split_draws_are_pooled_with_paired_differences(tmp_path: Path):
     assert "Pooled over split draws — protocol canonical" in md and "Split draws pooled: `s0`, `s1`" in md
     assert "| modp − hpt | 0.20 [0.20, 0.20] (4) |" in md
     assert "- modp − hpt: pairs where modp is ahead / behind / level: Cross-Domain 4 / 0 / 0." in md
+    assert "| modp − modp-no-policy-prototypes | 0.10 [no CI] (1) |" in md  # modp at 15 + 9 of 30, ablation 12 + 6
     # the draws trained on two collections of a2:e5 (as on two machines): said over the pooled table
     sweeps = ", ".join(str(root / d / "canonical" / "sweeps.jsonl") for d in ("s0", "s1"))
     assert (
         f"Sweep wall time: 0:02:00 (h:mm:ss) over 2 `modp-bench sweep` invocation(s) that ran 0 run(s), from {sweeps};"
         in md
     )
+    # the mechanism check of every draw's MoDP runs, in draw order
+    mech = md[md.index("MoDP's mechanism check") :]
+    assert (
+        "| Group | Method | draw / seed | learned |" in mech
+        and "The learned routing acts in 2 of these 4 runs." in mech
+    )
+    assert mech.index("| modp | s0 / 0 |") < mech.index("| modp | s0 / 1 |") < mech.index("| modp | s1 / 0 |")
     # the headroom rule over both draws' tables (the other draw's block is shown apart for its split hash)
     assert "in 3 of the 4 (draw, held-out cell) pairs of the per-draw tables below (Cross-Domain 3/4)." in md
     assert "in 1 cell(s) (a2:e5)" in md and "a2:e5: `bbbbbbbb` (s0), `cccccccc` (s1) (all draws together)." in md

@@ -251,33 +251,42 @@ def mechanism_table(protocol: str, blocks: Sequence[Block]) -> Table | None:
     """MoDP's mechanism check per run: success on the evaluation cells under the learned routing, uniform routing
     over all pairs and another training cell's routing (Wilson 95% intervals), whether the routing acts, and the
     prototypes' agent / env NMI on the training cells beside its chance level (docs/method.md)."""
-    rows = []
+    keyed, acts = [], []
+    order = group_order({b.group for b in blocks})
     for b in blocks:
-        for r in sorted(b.runs, key=lambda r: (r.method, r.seed)):
+        for r in b.runs:
             m = r.mechanism
             if not m:
                 continue
             diag = m.get("diagnostics_train")
-            rows.append(
-                [
-                    GROUP_TITLES.get(b.group, b.group),
-                    r.method,
-                    str(r.seed),
-                    routing_text(m.get("learned")),
-                    routing_text(m.get("uniform")),
-                    routing_text(m.get("wrong_pair")),
-                    routing_verdict(m.get("routing_acts")),
-                    _nmi_text(diag, "agent_purity"),
-                    _nmi_text(diag, "env_purity"),
-                ]
+            acts.append(m.get("routing_acts") is True)
+            keyed.append(
+                (
+                    (order.index(b.group), r.method, r.draw, r.seed),
+                    [
+                        GROUP_TITLES.get(b.group, b.group),
+                        r.method,
+                        f"{r.draw} / {r.seed}" if r.draw else str(r.seed),
+                        routing_text(m.get("learned")),
+                        routing_text(m.get("uniform")),
+                        routing_text(m.get("wrong_pair")),
+                        routing_verdict(m.get("routing_acts")),
+                        _nmi_text(diag, "agent_purity"),
+                        _nmi_text(diag, "env_purity"),
+                    ],
+                )
             )
+    rows = [row for _, row in sorted(keyed, key=lambda kr: kr[0])]
     if not rows:
         return None
-    cols = ["Group", "Method", "seed", "learned", "uniform", "wrong pair", "routing", "agent NMI", "env NMI"]
+    layered = any(r.draw for b in blocks for r in b.runs)
+    cols = ["Group", "Method", "draw / seed" if layered else "seed", "learned", "uniform", "wrong pair", "routing"]
+    cols += ["agent NMI", "env NMI"]
     notes = [
         "Success_once on the evaluation cells under each routing (Wilson 95% interval). The routing does nothing "
         "when the learned and uniform intervals overlap. NMI of the prototype assignment on the training cells' "
-        "validation inputs, with its chance level (labels permuted) in brackets."
+        "validation inputs, with its chance level (labels permuted) in brackets.",
+        f"The learned routing acts in {sum(acts)} of these {len(acts)} runs.",
     ]
     return Table(f"MoDP's mechanism check — protocol {protocol}", cols, rows, notes, left=3)
 
@@ -394,7 +403,7 @@ def render_sections(lb: Leaderboard) -> list[tuple[str, list[Table | str]]]:
             items.append(block_table(b, f"{GROUP_TITLES.get(b.group, b.group)} — protocol {protocol}"))
         if info["ablation"] is not None:
             items.append(ablation_table(protocol, info["ablation"], info["blocks"]))
-        mech = mechanism_table(protocol, info["blocks"])
+        mech = mechanism_table(protocol, room_blocks(lb, protocol))
         if mech is not None:
             items.append(mech)
         items += sweep_lines(lb, protocol, info["blocks"])

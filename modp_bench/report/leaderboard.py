@@ -225,7 +225,11 @@ class Leaderboard:
 LEVEL = 1e-9
 
 #: The paired differences the draw-pooled view reports: (method, baseline).
-PAIRED = (("modp", "hpt"), ("modp", "hpt-equal-steps"))
+PAIRED = (
+    ("modp", "hpt"),
+    ("modp", "hpt-equal-steps"),
+    *(("modp", ablation) for ablation in ABLATIONS),  # Table 3 on the grid: what each component adds, per draw
+)
 
 
 def _run_avg(r: RunRecord) -> float:
