@@ -297,8 +297,8 @@ def _est_n(est: Estimate, n: int) -> str:
 
 def draw_tables(protocol: str, pooled: Mapping[str, Any], runs: Sequence[RunRecord]) -> list[Table | str]:
     """The runs pooled over split draws: each method's mean held-out average per group over its (draw, seed)
-    runs, the paired differences MoDP − HPT and MoDP − hpt-equal-steps over the runs both made, and whether
-    ``runs`` (the pooled ones) trained on the same demonstrations."""
+    runs, the paired differences of :data:`leaderboard.PAIRED` over the runs both methods made (with the signs of
+    the pairs), and whether ``runs`` (the pooled ones) trained on the same demonstrations."""
     groups = list(pooled["groups"])
     draws = ", ".join(f"`{d}`" for d in pooled["draws"])
     items: list[Table | str] = [
