@@ -804,6 +804,26 @@ def _alive(pid: int) -> bool:
     return state not in ("Z", "X")
 
 
+def _sigterm_when(cmd: list[str], env: dict, ready, command: str) -> None:
+    """Start ``cmd``, wait until ``ready(parent)``, send the parent SIGTERM: it exits 143 with the one line saying
+    that ``command`` forwarded it to 2 workers, and none of its processes is left running."""
+    parent = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 300
+    while not ready(parent):
+        assert parent.poll() is None and time.monotonic() < deadline, parent.communicate()
+        time.sleep(0.2)
+    workers = _descendants(parent.pid)
+    assert len(workers) >= 2, workers
+    parent.send_signal(signal.SIGTERM)
+    _out, err = parent.communicate(timeout=120)
+    assert parent.returncode == 143 and "Traceback" not in err, err[-3000:]
+    assert f"{command}: SIGTERM, sent on to 2 worker(s)" in err, err[-3000:]
+    deadline = time.monotonic() + 30
+    while any(_alive(p) for p in workers) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not [p for p in workers if _alive(p)], "processes still running after the parent's SIGTERM"
+
+
 @pytest.mark.sim
 def test_sigterm_to_a_parallel_collect_stops_its_workers_and_leaves_resumable_state(tiny) -> None:
     """``kill -TERM`` to ``collect --workers 2``: the parent forwards it, every worker stops (none keeps
@@ -816,22 +836,8 @@ def test_sigterm_to_a_parallel_collect_stops_its_workers_and_leaves_resumable_st
         "--episodes", "60", "--out", str(demos), "--grid", str(tiny["grid"]),
     ]  # fmt: skip
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MODP_THREADS": "1"}
-    parent = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     progress = [demos / "a4_e4.partial" / "progress.json", demos / "a5_e4.partial" / "progress.json"]
-    deadline = time.monotonic() + 300
-    while not all(p.exists() for p in progress):  # both workers are collecting
-        assert parent.poll() is None and time.monotonic() < deadline, parent.communicate()
-        time.sleep(0.2)
-    workers = _descendants(parent.pid)
-    assert len(workers) >= 2, workers
-    parent.send_signal(signal.SIGTERM)
-    _out, err = parent.communicate(timeout=120)
-    assert parent.returncode == 143 and "Traceback" not in err, err[-3000:]
-    assert "SIGTERM, sent on to 2 worker(s)" in err, err[-3000:]
-    deadline = time.monotonic() + 30
-    while any(_alive(p) for p in workers) and time.monotonic() < deadline:
-        time.sleep(0.2)
-    assert not [p for p in workers if _alive(p)], "workers still running after the parent's SIGTERM"
+    _sigterm_when(cmd, env, lambda _: all(p.exists() for p in progress), "collect")  # both workers collecting
     assert not (demos / "a4_e4.json").exists() or not (demos / "a5_e4.json").exists()  # stopped mid-work
     r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
@@ -852,21 +858,14 @@ def test_sigterm_to_a_parallel_experts_run_stops_its_workers_and_writes_nothing(
         "--episodes", "200", "--out", str(out), "--grid", str(tiny["grid"]),
     ]  # fmt: skip
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MODP_THREADS": "1"}
-    parent = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 300
-    while len(_descendants(parent.pid)) < 3:  # the queue's manager and the two workers (spawned on submit)
-        assert parent.poll() is None and time.monotonic() < deadline, parent.communicate()
-        time.sleep(0.2)
-    time.sleep(2)
-    workers = _descendants(parent.pid)
-    parent.send_signal(signal.SIGTERM)
-    _out, err = parent.communicate(timeout=120)
-    assert parent.returncode == 143 and "Traceback" not in err, err[-3000:]
-    assert "experts: SIGTERM, sent on to 2 worker(s)" in err, err[-3000:]
-    deadline = time.monotonic() + 30
-    while any(_alive(p) for p in workers) and time.monotonic() < deadline:
-        time.sleep(0.2)
-    assert not [p for p in workers if _alive(p)], "processes still running after the parent's SIGTERM"
+    started: list[float] = []
+
+    def ready(parent) -> bool:  # the queue's manager and the two workers (spawned on submit), then 2 s of work
+        if not started and len(_descendants(parent.pid)) >= 3:
+            started.append(time.monotonic())
+        return bool(started) and time.monotonic() - started[0] > 2
+
+    _sigterm_when(cmd, env, ready, "experts")
     assert not (out / "experts.md").exists() and not (out / "experts.csv").exists()
 
 
