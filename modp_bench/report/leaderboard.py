@@ -162,7 +162,7 @@ def _pick(counter_runs: Mapping[Any, list[RunRecord]]) -> Any:
 def draw_splits_option(protocol: str, draw: str) -> str:
     """`` --splits splits/draws/<draw>``, the split files of a draw folder as scripts/board_sweep.sh makes them;
     empty for no draw and for the paper protocol (its lists are fixed: one splits/ folder for every draw)."""
-    return f" --splits splits/draws/{draw}" if draw and protocol != "paper" else ""
+    return f" --splits {_draw_splits_dir(protocol, draw, Path('splits'))}" if draw and protocol != "paper" else ""
 
 
 def _draw_splits_dir(protocol: str, draw: str, splits_dir: Path) -> Path:
