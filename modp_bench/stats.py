@@ -128,3 +128,38 @@ def run_bootstrap_mean(
     alpha = 1.0 - confidence
     low, high = np.quantile(stat, [alpha / 2, 1 - alpha / 2])
     return Estimate(point, float(low), float(high), f"run bootstrap {confidence:.0%} ({resamples} resamples)")
+
+
+#: The power at which :func:`paired_resolution` states what a board can detect.
+POWER = 0.8
+#: :func:`paired_resolution` stops counting the pairs a margin needs here.
+MAX_PAIRS = 1000
+
+
+def paired_resolution(
+    diffs: Sequence[float], margin: float | None = None, confidence: float = CONFIDENCE, power: float = POWER
+) -> dict | None:
+    """What a paired difference over ``n`` runs can resolve, from the spread ``sd`` (ddof 1) of its pairs: the
+    paired t interval of the mean, ``mean ± t(1 − α/2, n − 1) · sd / √n``; the smallest true difference a two-sided
+    paired t-test at level α = 1 − ``confidence`` detects with ``power``, ``(t(1 − α/2, n − 1) + t(power, n − 1)) ·
+    sd / √n``; and the fewest pairs that make ``margin`` detectable by the same formula (``None`` beyond
+    :data:`MAX_PAIRS`). ``None`` with fewer than two pairs."""
+    x = np.asarray(diffs, dtype=np.float64)
+    if x.size < 2:
+        return None
+    from scipy.stats import t  # imported here: it costs seconds, and only a root of split draws needs it
+
+    alpha = 1.0 - confidence
+    sd = float(x.std(ddof=1))
+
+    def detectable(n: int) -> float:
+        return float((t.ppf(1 - alpha / 2, n - 1) + t.ppf(power, n - 1)) * sd / math.sqrt(n))
+
+    half = float(t.ppf(1 - alpha / 2, x.size - 1) * sd / math.sqrt(x.size))
+    mean = float(x.mean())
+    out: dict = {"sd": sd, "t_low": mean - half, "t_high": mean + half, "power": power}
+    out["detectable"] = detectable(x.size)
+    if margin is not None:
+        out["margin"] = margin
+        out["pairs_needed"] = next((n for n in range(2, MAX_PAIRS + 1) if detectable(n) <= abs(margin)), None)
+    return out

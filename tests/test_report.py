@@ -448,6 +448,12 @@ def test_split_draws_are_pooled_with_paired_differences(tmp_path: Path):
     assert "| modp − hpt | 0.20 [0.20, 0.20] (4) |" in md
     assert "- modp − hpt: pairs where modp is ahead / behind / level: Cross-Domain 4 / 0 / 0." in md
     assert "| modp − modp-no-policy-prototypes | 0.10 [no CI] (1) |" in md  # modp at 15 + 9 of 30, ablation 12 + 6
+    # four equal differences resolve anything; the single ablation pair has no spread to read
+    assert (
+        "- modp − hpt: paired t interval Cross-Domain [0.20, 0.20]; detects Cross-Domain 0.00; "
+        "the paper's Table-2 margin: Cross-Domain +0.16 needs 2 pairs." in md
+    )
+    assert "- modp − modp-no-policy-prototypes: paired t interval" not in md
     # the draws trained on two collections of a2:e5 (as on two machines): said over the pooled table
     sweeps = ", ".join(str(root / d / "canonical" / "sweeps.jsonl") for d in ("s0", "s1"))
     assert (
@@ -467,6 +473,8 @@ def test_split_draws_are_pooled_with_paired_differences(tmp_path: Path):
     data = json.loads((out / "leaderboard.json").read_text())
     paired = data["protocols"]["canonical"]["draw_pooled"]["paired"]["modp - hpt"]["cross-domain"]
     assert paired["value"] == pytest.approx(6 / 30) and (paired["ahead"], paired["behind"]) == (4, 0)
+    assert paired["differences"] == pytest.approx([6 / 30] * 4)
+    assert paired["resolution"]["margin"] == 0.16 and paired["resolution"]["pairs_needed"] == 2
 
 
 def test_the_report_reads_the_headroom_rule_on_its_main_tables(tmp_path: Path):
@@ -543,6 +551,28 @@ def test_run_bootstrap_mean():
     assert stats.run_bootstrap_mean([0.5]).low is None
     with pytest.raises(ValueError):
         stats.run_bootstrap_mean([])
+
+
+def test_paired_resolution():
+    """Five pairs 0, 0.1, ..., 0.4: sd = 0.1581; t(0.975, 4) = 2.7764 and t(0.8, 4) = 0.9410 (any t table)."""
+    res = stats.paired_resolution([0.0, 0.1, 0.2, 0.3, 0.4], margin=0.1)
+    sd = np.sqrt(0.025)
+    assert res["sd"] == pytest.approx(sd)
+    assert (res["t_low"], res["t_high"]) == pytest.approx(
+        (0.2 - 2.7764 * sd / 5**0.5, 0.2 + 2.7764 * sd / 5**0.5), abs=1e-4
+    )
+    assert res["detectable"] == pytest.approx((2.7764 + 0.9410) * sd / 5**0.5, abs=1e-4)
+    # the margin needs n pairs: detectable at n, not at n - 1; about (1.96 + 0.84)² · sd² / 0.1² = 19.6 by z
+    from scipy.stats import t
+
+    def detects(n: int) -> float:
+        return (t.ppf(0.975, n - 1) + t.ppf(0.8, n - 1)) * sd / n**0.5
+
+    n = res["pairs_needed"]
+    assert detects(n) <= 0.1 < detects(n - 1) and 20 <= n <= 24
+    assert stats.paired_resolution([0.1]) is None
+    assert stats.paired_resolution([0.0, 1.0], margin=1e-3)["pairs_needed"] is None  # beyond MAX_PAIRS
+    assert "margin" not in stats.paired_resolution([0.0, 1.0])
 
 
 def test_paper_protocol_block_shows_table2_beside_ours(runs: Path, tmp_path: Path):

@@ -11,6 +11,8 @@ from ..stats import (
     BOOTSTRAP_RESAMPLES,
     BOOTSTRAP_SEED,
     CONFIDENCE,
+    MAX_PAIRS,
+    POWER,
     Estimate,
 )
 from .leaderboard import (
@@ -328,11 +330,40 @@ def draw_tables(protocol: str, pooled: Mapping[str, Any], runs: Sequence[RunReco
                 for g, x in per_group.items()
             )
             notes.append(f"{name.replace(' - ', ' − ')}: pairs where {first} is ahead / behind / level: {signs}.")
+        notes.extend(_resolution_notes(pooled["paired"]))
         items.append(Table(f"Paired differences over split draws — protocol {protocol}", ["Difference", *cols[1:]],
                            prow, notes))  # fmt: skip
     if demos := demos_note(runs):
         items.append(f"{demos.removesuffix('.')} (all draws together).")
     return items
+
+
+def _resolution_notes(paired: Mapping[str, Mapping[str, Any]]) -> list[str]:
+    """What each paired difference can resolve (``stats.paired_resolution``), and the pairs the paper's margin
+    needs where the paper has one."""
+    lines = []
+    for name, per_group in paired.items():
+        res = {g: x["resolution"] for g, x in per_group.items() if x.get("resolution")}
+        if not res:
+            continue
+        t_int = ", ".join(f"{GROUP_TITLES.get(g, g)} [{r['t_low']:.2f}, {r['t_high']:.2f}]" for g, r in res.items())
+        detects = ", ".join(f"{GROUP_TITLES.get(g, g)} {r['detectable']:.2f}" for g, r in res.items())
+        line = f"{name.replace(' - ', ' − ')}: paired t interval {t_int}; detects {detects}"
+        margins = [
+            f"{GROUP_TITLES.get(g, g)} {r['margin']:+.2f} needs "
+            + (f"{r['pairs_needed']} pairs" if r["pairs_needed"] else f"more than {MAX_PAIRS} pairs")
+            for g, r in res.items()
+            if "margin" in r
+        ]
+        lines.append(line + (f"; the paper's Table-2 margin: {', '.join(margins)}." if margins else "."))
+    if lines:
+        lines.insert(
+            0,
+            f"Resolution: the {CONFIDENCE:.0%} paired t interval, and the smallest true difference a two-sided "
+            f"paired t-test at {1 - CONFIDENCE:.0%} detects with {POWER:.0%} power given the spread of the pairs "
+            '(docs/report.md, "Split draws").',
+        )
+    return lines
 
 
 #: Beyond this many missing runs in one draw, the draw gets its sweep command instead of a command per run.
@@ -605,6 +636,8 @@ def _draws_json(pooled: Mapping[str, Any]) -> dict[str, Any]:
                     "pairs": [list(k) for k in x["pairs"]],
                     "ahead": x["ahead"],
                     "behind": x["behind"],
+                    "differences": x["differences"],
+                    "resolution": x["resolution"],
                 }
                 for g, x in per.items()
             }

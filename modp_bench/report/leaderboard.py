@@ -15,11 +15,12 @@ from ..seeds import DEFAULT_RUN_SEEDS
 from ..splits import PROTOCOLS
 from ..stats import (
     Estimate,
+    paired_resolution,
     pooled_rate,
     run_bootstrap_mean,
     seed_bootstrap_mean,
 )
-from .paper import ABLATIONS, GROUP_ORDER, PRIMARY_METHODS, REFERENCE_METHODS, TABLE3_ROWS
+from .paper import ABLATIONS, GROUP_ORDER, PAPER_TABLE2, PRIMARY_METHODS, REFERENCE_METHODS, TABLE3_ROWS
 from .runs import DEFAULT_RUNS, RunRecord, discover_runs, draw_folders, read_sweeps
 
 
@@ -232,6 +233,14 @@ PAIRED = (
 )
 
 
+def paper_margin(method: str, base: str, group: str) -> float | None:
+    """The paper's Table-2 Avg. difference ``method`` − ``base`` in ``group``, where the paper reports both."""
+    if group not in PAPER_TABLE2:
+        return None
+    avg = {m: row[-1] for m, row in PAPER_TABLE2[group][1].items()}
+    return round(avg[method] - avg[base], 2) if method in avg and base in avg else None
+
+
 def _run_avg(r: RunRecord) -> float:
     """A run's average success_once over its held-out cells."""
     return float(np.mean([c["successes_once"] / c["episodes"] for c in r.cells.values()]))
@@ -240,7 +249,8 @@ def _run_avg(r: RunRecord) -> float:
 def pool_draws(runs: Sequence[RunRecord]) -> dict[str, Any]:
     """Complete runs of one protocol from several split draws, pooled per group and method: the mean over the
     (draw, training seed) runs of each run's held-out average with a run-bootstrap interval, and the paired
-    differences of :data:`PAIRED` over the (draw, seed) pairs both methods ran (docs/report.md, "Split draws")."""
+    differences of :data:`PAIRED` over the (draw, seed) pairs both methods ran, with what they can resolve against
+    the paper's margin (``stats.paired_resolution``; docs/report.md, "Split draws")."""
     groups = group_order({r.group for r in runs})
     out: dict[str, Any] = {"draws": {}, "groups": {}, "paired": {}}
     for r in runs:
@@ -262,6 +272,8 @@ def pool_draws(runs: Sequence[RunRecord]) -> dict[str, Any]:
                     out["paired"].setdefault(f"{m} - {base}", {})[g] = {
                         "estimate": run_bootstrap_mean(diffs),
                         "pairs": keys,
+                        "differences": diffs,
+                        "resolution": paired_resolution(diffs, paper_margin(m, base, g)),
                         # the sign of each pair's difference: does it hold on more than one draw?
                         "ahead": sum(d > LEVEL for d in diffs),
                         "behind": sum(d < -LEVEL for d in diffs),
