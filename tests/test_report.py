@@ -477,6 +477,27 @@ def test_split_draws_are_pooled_with_paired_differences(tmp_path: Path):
     assert paired["resolution"]["margin"] == 0.16 and paired["resolution"]["pairs_needed"] == 2
 
 
+def test_one_split_draw_pairs_its_methods_over_training_seeds(tmp_path: Path):
+    """A runs root of one draw: MoDP − HPT over the seeds both ran in the main tables; a run shown apart (another
+    code version) is not paired."""
+    root = tmp_path / "runs"
+    for seed, (h, m) in enumerate(((6, 9), (12, 18), (9, 9))):
+        write_run(root, "hpt", seed, {"a4:e4": (30, h, h), "a5:e5": (30, h, h)})
+        write_run(root, "modp", seed, {"a4:e4": (30, m, m), "a5:e5": (30, m, m)})
+    write_run(root, "modp", 3, {"a4:e4": (30, 30, 30), "a5:e5": (30, 30, 30)}, commit="other")
+    lb, _ = run_report(root, tmp_path / "out")
+    assert not lb.draw_pooled
+    diff = lb.seed_paired["canonical"]["modp - hpt"]["cross-domain"]
+    assert diff["pairs"] == [("", 0), ("", 1), ("", 2)] and diff["differences"] == pytest.approx([0.1, 0.2, 0.0])
+    md = (tmp_path / "out" / "leaderboard.md").read_text()
+    assert "**Paired differences over training seeds — protocol canonical**" in md
+    assert "| modp − hpt | 0.10 [0.00, 0.20] (3) |" in md
+    assert "- modp − hpt: pairs where modp is ahead / behind / level: Cross-Domain 2 / 0 / 1." in md
+    data = json.loads((tmp_path / "out" / "leaderboard.json").read_text())
+    paired = data["protocols"]["canonical"]["seed_paired"]["modp - hpt"]["cross-domain"]
+    assert paired["pairs"] == [["", 0], ["", 1], ["", 2]] and paired["resolution"]["margin"] == 0.16
+
+
 def test_the_report_reads_the_headroom_rule_on_its_main_tables(tmp_path: Path):
     root = tmp_path / "runs"
     # HPT at 3, 4.5 (the band's edges: inside), 25.5 (edge) and 26 of 30 in two groups

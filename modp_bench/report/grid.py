@@ -318,24 +318,31 @@ def draw_tables(protocol: str, pooled: Mapping[str, Any], runs: Sequence[RunReco
     cols = ["Method", *[GROUP_TITLES.get(g, g) for g in groups]]
     items.append(Table(f"Pooled over split draws — protocol {protocol}", cols, rows))
     if pooled["paired"]:
-        prow = []
-        for name, per_group in pooled["paired"].items():
-            cells = [_est_n(x["estimate"], len(x["pairs"])) if (x := per_group.get(g)) else MISSING for g in groups]
-            prow.append([name.replace(" - ", " − "), *cells])
-        notes = ["Paired over the (draw, seed) runs both methods made; n pairs in brackets."]
-        for name, per_group in pooled["paired"].items():
-            first = name.split(" - ")[0]
-            signs = ", ".join(
-                f"{GROUP_TITLES.get(g, g)} {x['ahead']} / {x['behind']} / {len(x['pairs']) - x['ahead'] - x['behind']}"
-                for g, x in per_group.items()
-            )
-            notes.append(f"{name.replace(' - ', ' − ')}: pairs where {first} is ahead / behind / level: {signs}.")
-        notes.extend(_resolution_notes(pooled["paired"]))
-        items.append(Table(f"Paired differences over split draws — protocol {protocol}", ["Difference", *cols[1:]],
-                           prow, notes))  # fmt: skip
+        note = "Paired over the (draw, seed) runs both methods made; n pairs in brackets."
+        items.append(paired_table(f"Paired differences over split draws — protocol {protocol}", pooled["paired"], note))
     if demos := demos_note(runs):
         items.append(f"{demos.removesuffix('.')} (all draws together).")
     return items
+
+
+def paired_table(title: str, paired: Mapping[str, Mapping[str, Any]], note: str) -> Table:
+    """The paired differences of :data:`leaderboard.PAIRED` (``leaderboard.pool_draws``), per group: the mean
+    difference with its run-bootstrap interval, the signs of the pairs and what they resolve."""
+    groups = group_order({g for per in paired.values() for g in per})
+    rows = []
+    for name, per_group in paired.items():
+        cells = [_est_n(x["estimate"], len(x["pairs"])) if (x := per_group.get(g)) else MISSING for g in groups]
+        rows.append([name.replace(" - ", " − "), *cells])
+    notes = [note]
+    for name, per_group in paired.items():
+        first = name.split(" - ")[0]
+        signs = ", ".join(
+            f"{GROUP_TITLES.get(g, g)} {x['ahead']} / {x['behind']} / {len(x['pairs']) - x['ahead'] - x['behind']}"
+            for g, x in per_group.items()
+        )
+        notes.append(f"{name.replace(' - ', ' − ')}: pairs where {first} is ahead / behind / level: {signs}.")
+    notes.extend(_resolution_notes(paired))
+    return Table(title, ["Difference", *[GROUP_TITLES.get(g, g) for g in groups]], rows, notes)
 
 
 def _resolution_notes(paired: Mapping[str, Mapping[str, Any]]) -> list[str]:
@@ -434,6 +441,10 @@ def render_sections(lb: Leaderboard) -> list[tuple[str, list[Table | str]]]:
             items.append(block_table(b, f"{GROUP_TITLES.get(b.group, b.group)} — protocol {protocol}"))
         if info["ablation"] is not None:
             items.append(ablation_table(protocol, info["ablation"], info["blocks"]))
+        if protocol in lb.seed_paired:
+            note = "Paired over the training seeds both methods ran in the tables above; n pairs in brackets."
+            title = f"Paired differences over training seeds — protocol {protocol}"
+            items.append(paired_table(title, lb.seed_paired[protocol], note))
         mech = mechanism_table(protocol, room_blocks(lb, protocol))
         if mech is not None:
             items.append(mech)
@@ -629,20 +640,24 @@ def _draws_json(pooled: Mapping[str, Any]) -> dict[str, Any]:
             g: {m: {**x["estimate"].as_dict(), "runs": [list(k) for k in x["runs"]]} for m, x in per.items()}
             for g, per in pooled["groups"].items()
         },
-        "paired": {
-            name: {
-                g: {
-                    **x["estimate"].as_dict(),
-                    "pairs": [list(k) for k in x["pairs"]],
-                    "ahead": x["ahead"],
-                    "behind": x["behind"],
-                    "differences": x["differences"],
-                    "resolution": x["resolution"],
-                }
-                for g, x in per.items()
+        "paired": _paired_json(pooled["paired"]),
+    }
+
+
+def _paired_json(paired: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
+    return {
+        name: {
+            g: {
+                **x["estimate"].as_dict(),
+                "pairs": [list(k) for k in x["pairs"]],
+                "ahead": x["ahead"],
+                "behind": x["behind"],
+                "differences": x["differences"],
+                "resolution": x["resolution"],
             }
-            for name, per in pooled["paired"].items()
-        },
+            for g, x in per.items()
+        }
+        for name, per in paired.items()
     }
 
 
@@ -678,6 +693,8 @@ def json_payload(lb: Leaderboard) -> dict[str, Any]:
             protocols[protocol]["draw_pooled"] = _draws_json(lb.draw_pooled[protocol])
         if protocol in lb.draw_missing:
             protocols[protocol]["draw_missing"] = lb.draw_missing[protocol]
+        if protocol in lb.seed_paired:
+            protocols[protocol]["seed_paired"] = _paired_json(lb.seed_paired[protocol])
     return {
         "suite": "grid",
         "statistics": {

@@ -220,6 +220,8 @@ class Leaderboard:
     draw_runs: dict[str, list[RunRecord]] = field(default_factory=dict)
     #: protocol -> the ``sweeps.jsonl`` files ``sweeps`` was read from (one per split draw in a root of draws)
     sweep_files: dict[str, list[Path]] = field(default_factory=dict)
+    #: protocol -> the paired differences over training seeds of its main tables (one split draw; ``pool_draws``)
+    seed_paired: dict[str, dict[str, Any]] = field(default_factory=dict)
 
 
 #: Two run averages closer than this are level (the same rates summed in another order).
@@ -436,8 +438,14 @@ def build_leaderboard(runs_root: Path, splits_dir: Path = Path("splits")) -> Lea
         done = [r for r in records if r.protocol == protocol and r.complete]
         if len({r.draw for r in done}) > 1:
             draw_pooled[protocol], draw_runs[protocol] = pool_draws(done), done
+    # one split draw: the main tables' methods paired over their training seeds
+    seed_paired = {
+        p: paired
+        for p, info in protocols.items()
+        if p not in draw_pooled and (paired := pool_draws([r for b in info["blocks"] for r in b.runs])["paired"])
+    }
     return Leaderboard(
-        runs_root, protocols, apart, incomplete, sweeps, draw_pooled, draw_missing, draw_runs, sweep_files
+        runs_root, protocols, apart, incomplete, sweeps, draw_pooled, draw_missing, draw_runs, sweep_files, seed_paired
     )
 
 
