@@ -147,7 +147,7 @@ def paired_resolution(
     x = np.asarray(diffs, dtype=np.float64)
     if x.size < 2:
         return None
-    from scipy.stats import t  # imported here: it costs seconds, and only a root of split draws needs it
+    from scipy.stats import t  # imported here: it costs seconds, and only the paired tables need it
 
     alpha = 1.0 - confidence
     sd = float(x.std(ddof=1))

@@ -248,6 +248,37 @@ def _run_avg(r: RunRecord) -> float:
     return float(np.mean([c["successes_once"] / c["episodes"] for c in r.cells.values()]))
 
 
+def _run_avgs(runs: Iterable[RunRecord]) -> dict[str, dict[tuple[str, int], float]]:
+    """method -> (draw, seed) -> the run's held-out average (:func:`_run_avg`)."""
+    out: dict[str, dict[tuple[str, int], float]] = {}
+    for r in runs:
+        out.setdefault(r.method, {})[(r.draw, r.seed)] = _run_avg(r)
+    return out
+
+
+def paired_differences(
+    group: str, by_method: Mapping[str, Mapping[tuple[str, int], float]]
+) -> dict[str, dict[str, Any]]:
+    """Of one group, keyed ``"<method> - <base>"`` for each pair of :data:`PAIRED` that both ran: the run averages'
+    differences over the (draw, seed) runs both made, their run-bootstrap mean, signs and resolution."""
+    out: dict[str, dict[str, Any]] = {}
+    for m, base in PAIRED:
+        if m in by_method and base in by_method:
+            keys = sorted(set(by_method[m]) & set(by_method[base]))
+            if keys:
+                diffs = [by_method[m][k] - by_method[base][k] for k in keys]
+                out[f"{m} - {base}"] = {
+                    "estimate": run_bootstrap_mean(diffs),
+                    "pairs": keys,
+                    "differences": diffs,
+                    "resolution": paired_resolution(diffs, paper_margin(m, base, group)),
+                    # the sign of each pair's difference: does it hold on more than one draw?
+                    "ahead": sum(d > LEVEL for d in diffs),
+                    "behind": sum(d < -LEVEL for d in diffs),
+                }
+    return out
+
+
 def pool_draws(runs: Sequence[RunRecord]) -> dict[str, Any]:
     """Complete runs of one protocol from several split draws, pooled per group and method: the mean over the
     (draw, training seed) runs of each run's held-out average with a run-bootstrap interval, and the paired
@@ -258,28 +289,13 @@ def pool_draws(runs: Sequence[RunRecord]) -> dict[str, Any]:
     for r in runs:
         out["draws"].setdefault(r.draw, {})[r.group] = r.split_hash
     for g in groups:
-        gruns = [r for r in runs if r.group == g]
-        by_method: dict[str, dict[tuple[str, int], float]] = {}
-        for r in gruns:
-            by_method.setdefault(r.method, {})[(r.draw, r.seed)] = _run_avg(r)
+        by_method = _run_avgs([r for r in runs if r.group == g])
         out["groups"][g] = {
             m: {"estimate": run_bootstrap_mean(list(v.values())), "runs": sorted(v)}
             for m, v in ((m, by_method[m]) for m in method_order(by_method))
         }
-        for m, base in PAIRED:
-            if m in by_method and base in by_method:
-                keys = sorted(set(by_method[m]) & set(by_method[base]))
-                if keys:
-                    diffs = [by_method[m][k] - by_method[base][k] for k in keys]
-                    out["paired"].setdefault(f"{m} - {base}", {})[g] = {
-                        "estimate": run_bootstrap_mean(diffs),
-                        "pairs": keys,
-                        "differences": diffs,
-                        "resolution": paired_resolution(diffs, paper_margin(m, base, g)),
-                        # the sign of each pair's difference: does it hold on more than one draw?
-                        "ahead": sum(d > LEVEL for d in diffs),
-                        "behind": sum(d < -LEVEL for d in diffs),
-                    }
+        for name, per in paired_differences(g, by_method).items():
+            out["paired"].setdefault(name, {})[g] = per
     return out
 
 
@@ -439,11 +455,16 @@ def build_leaderboard(runs_root: Path, splits_dir: Path = Path("splits")) -> Lea
         if len({r.draw for r in done}) > 1:
             draw_pooled[protocol], draw_runs[protocol] = pool_draws(done), done
     # one split draw: the main tables' methods paired over their training seeds
-    seed_paired = {
-        p: paired
-        for p, info in protocols.items()
-        if p not in draw_pooled and (paired := pool_draws([r for b in info["blocks"] for r in b.runs])["paired"])
-    }
+    seed_paired = {}
+    for p, info in protocols.items():
+        if p not in draw_pooled:
+            per_group = {b.group: paired_differences(b.group, _run_avgs(b.runs)) for b in info["blocks"]}
+            paired: dict[str, dict[str, Any]] = {}
+            for g, per in per_group.items():
+                for name, x in per.items():
+                    paired.setdefault(name, {})[g] = x
+            if paired:
+                seed_paired[p] = paired
     return Leaderboard(
         runs_root, protocols, apart, incomplete, sweeps, draw_pooled, draw_missing, draw_runs, sweep_files, seed_paired
     )
