@@ -18,6 +18,8 @@ TRUNK="$PRETRAIN/scratch/hpt/seed0/checkpoint.pt"
 MODE="${MODE:-finetune}"
 export MODP_THREADS=1 MODP_BASELINES=baselines/fig6:baselines/metaworld
 mb() { "$PY" -m modp_bench "$@"; }
+# Table 1's 21 tasks: a complete task is skipped, so every stage can ask for them.
+mt21_demos() { mb collect --suite metaworld --tasks mt21 --episodes 40 --workers 2; }
 
 one() { # method mode seed
   local init=()
@@ -39,12 +41,12 @@ case "${STAGE:?set STAGE=pretrain, table1, table3, fig6 or fromscratch}" in
     MODP_THREADS=2 mb run --suite metaworld --method hpt --tasks pretrain --steps 4000 \
       --set train.batch_size=232 --out "$PRETRAIN" ;;
   table1) [ -f "$TRUNK" ] || { echo "no $TRUNK: run STAGE=pretrain first" >&2; exit 2; }
-    two_lanes "hpt modp hpt-equal-steps" "scratch finetune" ;;
-  table3) two_lanes "modp-no-aepd-loss modp-no-agent-env-prototypes modp-no-policy-prototypes" "$MODE" ;;
-  fig6)
+    mt21_demos; two_lanes "hpt modp hpt-equal-steps" "scratch finetune" ;;
+  table3) mt21_demos; two_lanes "modp-no-aepd-loss modp-no-agent-env-prototypes modp-no-policy-prototypes" "$MODE" ;;
+  fig6) mt21_demos
     lane "modp-k2 modp-k4 modp-k8 modp-k10" "$MODE" 0 & a=$!
     lane "modp-gamma0.01 modp-gamma0.03 modp-gamma0.1 modp-gamma0.2" "$MODE" 0 & b=$!
     wait "$a" && wait "$b" ;;
-  fromscratch) RUNS=results/metaworld/from-scratch/runs; two_lanes "hpt-budget modp-from-short hpt-from-short" scratch ;;
+  fromscratch) RUNS=results/metaworld/from-scratch/runs; mt21_demos; two_lanes "hpt-budget modp-from-short hpt-from-short" scratch ;;
   *) echo "STAGE must be pretrain, table1, table3, fig6 or fromscratch" >&2; exit 2 ;;
 esac
