@@ -3,6 +3,7 @@ metrics.json, ``provenance.demos``; docs/architecture.md, "Run folders") and for
 collections differ in exactly the cells whose lines differ (docs/training.md, "Collections").
 
     python scripts/demos_fingerprint.py [DEMOS] [--cells all]
+    python scripts/demos_fingerprint.py data/metaworld --suite metaworld [--tasks mt21]
 """
 
 from __future__ import annotations
@@ -19,13 +20,23 @@ from modp_bench.provenance import collect, markdown_footer
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("demos", type=Path, nargs="?", default=Path("data/demos"))
-    ap.add_argument("--cells", default="all", help="all, or a1:e4,a2:e4,...")
+    ap.add_argument("demos", type=Path, nargs="?", default=None, help="default data/demos or data/metaworld")
+    ap.add_argument("--suite", choices=("grid", "metaworld"), default="grid")
+    ap.add_argument("--cells", default="all", help="grid: all, or a1:e4,a2:e4,...")
+    ap.add_argument("--tasks", default="mt21", help="metaworld: mt21, pretrain or a comma list")
     args = ap.parse_args(argv)
     try:
-        grid = load_grid()
-        cells = grid.parse_cells(args.cells)
-        episodes = {c: load_cell_episodes(args.demos, c[0], c[1], grid) for c in cells}
+        if args.suite == "metaworld":
+            from modp_bench.metaworld_suite.collect import load_task_episodes
+            from modp_bench.metaworld_suite.env import AGENT_ID
+            from modp_bench.metaworld_suite.tasks import parse_tasks
+
+            args.demos = args.demos or Path("data/metaworld")
+            episodes = {(AGENT_ID, t): load_task_episodes(args.demos, t) for t in parse_tasks(args.tasks)}
+        else:
+            args.demos = args.demos or Path("data/demos")
+            grid = load_grid()
+            episodes = {c: load_cell_episodes(args.demos, c[0], c[1], grid) for c in grid.parse_cells(args.cells)}
     except BenchError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

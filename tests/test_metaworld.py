@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -197,6 +198,21 @@ def test_tiny_collect_run_report_on_two_tasks(tmp_path):
         if method != "modp":  # the objective is the imitation loss: the two validation columns agree
             assert [float(r.split(",")[1]) for r in vrows[1:]] == pytest.approx([float(v) for v in val], rel=1e-5)
         assert (run_dir / "config.yaml").exists() and (run_dir / "checkpoint.pt").exists()
+
+    # The fingerprint script reads the collection as the runs recorded it (provenance.demos).
+    fp = subprocess.run(
+        [sys.executable, str(REPO / "scripts" / "demos_fingerprint.py"), str(demos), "--suite", "metaworld"]
+        + ["--tasks", TWO],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+    )
+    assert fp.returncode == 0, fp.stderr
+    recorded = json.loads((runs / "scratch" / "hpt" / "seed0" / "metrics.json").read_text())["provenance"]["demos"]
+    assert sorted(recorded) == [f"sawyer:{t}" for t in sorted(TWO.split(","))]
+    rows = {line.split(" | ")[0][2:]: line for line in fp.stdout.splitlines() if line.startswith("| sawyer:")}
+    for key, value in recorded.items():
+        assert rows[key].startswith(f"| {key} | 2 |") and rows[key].endswith(f"| `{value}` |")
 
     # A different config in the same folder is refused (exit 2), the finished run untouched.
     mtime = (runs / "scratch" / "hpt" / "seed0" / "metrics.json").stat().st_mtime_ns
