@@ -556,6 +556,40 @@ def test_a_root_of_split_draws_lists_its_missing_draw_seed_runs(tmp_path: Path):
     assert len(data["protocols"]["canonical"]["draw_missing"]) == len(missing)
 
 
+def test_a_draw_swept_in_some_groups_expects_its_runs_only_there(tmp_path: Path):
+    """A draw whose sweep records name only some groups expects nothing in the others; a group a record names
+    expects its runs even before any ran; a draw without a record expects every group."""
+    root = tmp_path / "runs"
+    ca = {"a4:e1": (30, 9, 9), "a5:e2": (30, 3, 3)}
+    cd = {"a4:e4": (30, 0, 0), "a5:e5": (30, 1, 1)}
+
+    def record(draw: str, groups: list[str]) -> None:
+        jobs = [
+            {"group": g, "method": m, "seed": int(draw[1:]), "status": "queued"}
+            for g in groups
+            for m in ("hpt", "modp")
+        ]
+        with (root / draw / "canonical" / "sweeps.jsonl").open("a") as f:
+            f.write(json.dumps({"wall_s": 60, "command": draw, "jobs": jobs}) + "\n")
+
+    for draw, seed in (("s0", 0), ("s1", 1), ("s2", 2), ("s3", 3)):
+        for m in ("hpt", "modp"):
+            write_run(root / draw, m, seed, ca, group="cross-agent", split_hash=f"ca{draw}")
+    for m in ("hpt", "modp"):
+        write_run(root / "s0", m, 0, cd, split_hash="cd0")
+    record("s0", ["cross-agent", "cross-domain"])
+    record("s1", ["cross-agent"])
+    record("s2", ["cross-agent", "cross-domain"])  # its cross-domain runs have not run yet
+    # s3 has no record: every group expected
+    lb, _ = run_report(root, tmp_path / "out")
+    missing = {(x["group"], x["method"], x["draw"], x["seed"]) for x in lb.draw_missing["canonical"]}
+    s3 = {(g, m, "s3", 3) for g in ("in-domain", "cross-env", "cross-domain") for m in ("hpt", "modp")}
+    assert missing == {("cross-domain", m, "s2", 2) for m in ("hpt", "modp")} | s3
+    md = (tmp_path / "out" / "leaderboard.md").read_text()
+    assert "Draws per group: Cross-Agent-Domain `s0`, `s1`, `s2`, `s3`; Cross-Domain `s0`." in md
+    assert "| hpt | 0.20 [0.20, 0.20] (4) | 0.02 [no CI] (1) |" in md
+
+
 def test_wilson_interval_is_scipy_s_to_the_last_digit():
     """stats writes the interval out (scipy.stats costs every process seconds to import); scipy is the oracle."""
     from scipy.stats import binomtest

@@ -307,6 +307,13 @@ def draw_tables(protocol: str, pooled: Mapping[str, Any], runs: Sequence[RunReco
         f"Split draws pooled: {draws}. Each figure: the mean over (draw, training seed) runs of a run's average "
         "over its held-out cells, with a 95% interval from resampling those runs (n runs in brackets)."
     ]
+    by_group = {g: [d for d, gs in pooled["draws"].items() if g in gs] for g in groups}
+    if any(len(ds) != len(pooled["draws"]) for ds in by_group.values()):
+        items[0] += (
+            " Draws per group: "
+            + "; ".join(f"{GROUP_TITLES.get(g, g)} {', '.join(f'`{d}`' for d in ds)}" for g, ds in by_group.items())
+            + "."
+        )
     methods = method_order({m for g in groups for m in pooled["groups"][g]})
     rows = [
         [

@@ -300,27 +300,50 @@ def pool_draws(runs: Sequence[RunRecord]) -> dict[str, Any]:
 
 
 def missing_over_draws(
-    protocol: str, protocol_runs: Sequence[RunRecord], groups: Sequence[str], runs_root: Path
+    protocol: str,
+    protocol_runs: Sequence[RunRecord],
+    groups: Sequence[str],
+    runs_root: Path,
+    swept: Mapping[str, set[str]] | None = None,
 ) -> list[dict]:
-    """The runs a root of split draws lacks: every (draw, training seed) pair that HPT or MoDP ran in any group is
-    expected of every method that ran anywhere in the root, in every group (an ablation only in the groups where
-    it ran), as scripts/board_sweep.sh makes them. Each with the ``run`` command that makes it."""
+    """The runs a root of split draws lacks: every (draw, training seed) pair that HPT or MoDP ran in some group is
+    expected of every method that ran anywhere in the root, in each group of its draw (an ablation only in the
+    groups where it ran), as scripts/board_sweep.sh makes them. A draw's groups are those its sweep records
+    (``swept``: draw -> the groups of its ``sweeps.jsonl`` jobs) and HPT or MoDP ran in; every group for a draw
+    without a record. Each with the ``run`` command that makes it."""
+    swept = swept or {}
     done = {(r.group, r.method, r.draw, r.seed) for r in protocol_runs if r.complete}
     ran_in = {(r.group, r.method) for r in protocol_runs}
     keys_of: dict[str, set[tuple[str, int]]] = {}
     for r in protocol_runs:
         keys_of.setdefault(r.method, set()).add((r.draw, r.seed))
     primary = set().union(*(keys_of.get(m, set()) for m in PRIMARY_METHODS))
+    groups_of = {d: set(gs) for d, gs in swept.items() if gs}
+    for r in protocol_runs:
+        if r.method in PRIMARY_METHODS and r.draw in groups_of:
+            groups_of[r.draw].add(r.group)
     out = []
     for g in groups:
         for m in method_order(set(keys_of) | set(PRIMARY_METHODS)):
             if m in ABLATIONS and (g, m) not in ran_in:
                 continue
             for draw, seed in sorted(primary):
+                if draw in groups_of and g not in groups_of[draw]:
+                    continue
                 if (g, m, draw, seed) not in done:
                     cmd = _run_command(m, g, protocol, seed, None, runs_root / draw, draw)
                     out.append({"group": g, "method": m, "draw": draw, "seed": seed, "command": cmd})
     return out
+
+
+def _swept_groups(records: Sequence[Mapping[str, Any]]) -> set[str]:
+    """The groups the jobs of a draw's sweep records name (queued jobs included: a stopped sweep records them)."""
+    return {
+        j["group"]
+        for rec in records
+        for j in rec.get("jobs") or []
+        if isinstance(j, Mapping) and isinstance(j.get("group"), str)
+    }
 
 
 def _expected(protocol_runs: Sequence[RunRecord], groups: Sequence[str]) -> dict[tuple[str, str], set[int]]:
@@ -439,7 +462,8 @@ def build_leaderboard(runs_root: Path, splits_dir: Path = Path("splits")) -> Lea
                     ob.results[m] = pool_method(m, mruns, ob.cells)
                 apart.append(ob)
         if layered:
-            draw_missing[protocol] = missing_over_draws(protocol, prun, groups, runs_root)
+            swept = {d: _swept_groups(read_sweeps(folder, protocol)) for d, folder in draws.items()}
+            draw_missing[protocol] = missing_over_draws(protocol, prun, groups, runs_root, swept)
             for b in blocks:
                 b.expected_methods = {x["method"] for x in draw_missing[protocol] if x["group"] == b.group}
         protocols[protocol] = {
