@@ -6,12 +6,15 @@
 # SEEDS=draw trains draw N with training seed N: under `block` a draw moves only the in-domain split, so the cross
 # groups' runs of two draws at one training seed would be the same experiment twice.
 #   PROTOCOL=paper DRAWS=0 SEEDS=0-2 OUT=results/paper-protocol/runs bash scripts/board_sweep.sh  # no draw: seed 0
+# SWEEP_GROUPS (default all) sweeps some groups only, e.g. more draws where the board has headroom:
+#   SWEEP_GROUPS=cross-agent,cross-env PROTOCOL=block INTERFACE=shared DRAWS="6 7" SEEDS=draw OUT=... bash ...
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 PY="${PYTHON:-.venv/bin/python}"
 DEMOS="${DEMOS:-data/demos}"
 WORKERS="${WORKERS:-2}"
 METHODS="${METHODS:-hpt,modp,hpt-equal-steps,mlp,oracle,expert}"
+SWEEP_GROUPS="${SWEEP_GROUPS:-all}"
 : "${PROTOCOL:?set PROTOCOL}" "${OUT:?set OUT}" "${DRAWS:?set DRAWS, e.g. 0 1 2}" "${SEEDS:?set SEEDS, e.g. 0 or 0-2}"
 # INTERFACE goes to the learned methods only: the expert acts on the simulator's state and has no interface key
 # (a --set it does not know is refused), so with INTERFACE set it runs in a sweep of its own into the same folder.
@@ -27,8 +30,8 @@ for draw in $DRAWS; do
   [ "$PROTOCOL" = paper ] || "$PY" -m modp_bench make-splits --protocol "$PROTOCOL" --seed "$draw" --out "$splits"
   seeds="$SEEDS"
   [ "$SEEDS" = draw ] && seeds="$draw"
-  [ -z "$learned" ] || "$PY" -m modp_bench sweep --protocol "$PROTOCOL" --splits "$splits" --groups all \
+  [ -z "$learned" ] || "$PY" -m modp_bench sweep --protocol "$PROTOCOL" --splits "$splits" --groups "$SWEEP_GROUPS" \
     --methods "$learned" --seeds "$seeds" --workers "$WORKERS" --demos "$DEMOS" --out "$OUT/s$draw" "${set_interface[@]}"
-  [ -z "$own" ] || "$PY" -m modp_bench sweep --protocol "$PROTOCOL" --splits "$splits" --groups all --methods "$own" \
+  [ -z "$own" ] || "$PY" -m modp_bench sweep --protocol "$PROTOCOL" --splits "$splits" --groups "$SWEEP_GROUPS" --methods "$own" \
     --seeds "$seeds" --workers "$WORKERS" --demos "$DEMOS" --out "$OUT/s$draw"
 done
