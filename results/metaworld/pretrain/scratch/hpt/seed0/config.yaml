@@ -1,0 +1,104 @@
+# Resolved config of `modp-bench run --suite metaworld --method hpt --tasks pretrain --steps 4000 --set train.batch_size=232 --out results/metaworld/pretrain` (method file hpt.yaml).
+method: hpt
+policy: hpt
+train_on_test: false
+model_size: default
+train:
+  steps: 4000
+  batch_size: 232
+  batch_per_cell: 0
+  lr: 0.001
+  lr_floor: 1.0e-05
+  warmup_steps: 100
+  weight_decay: 0.0001
+  grad_clip: 1.0
+  log_every: 10
+  val_every: 100
+  ckpt_every: 250
+  seed: 0
+data:
+  val_episodes: 4
+eval:
+  episodes: 30
+  stop_at_success: true
+  max_steps: 500
+profile: quick
+model:
+  d_model: 128
+  n_blocks: 4
+  n_heads: 8
+  n_latents: 4
+  n_input_tokens: 4
+  stem_hidden: 256
+  head_hidden: 256
+  horizon: 8
+  dropout: 0.0
+  smooth_l1_beta: 0.05
+suite: metaworld
+mode: scratch
+seed: 0
+init: null
+freeze_trunk: false
+tasks:
+- faucet-close-v3
+- hammer-v3
+- handle-press-side-v3
+- handle-press-v3
+- handle-pull-side-v3
+- handle-pull-v3
+- lever-pull-v3
+- pick-place-wall-v3
+- pick-out-of-hole-v3
+- pick-place-v3
+- plate-slide-v3
+- plate-slide-side-v3
+- plate-slide-back-v3
+- plate-slide-back-side-v3
+- peg-insert-side-v3
+- peg-unplug-side-v3
+- soccer-v3
+- stick-push-v3
+- stick-pull-v3
+- push-v3
+- push-wall-v3
+- push-back-v3
+- reach-v3
+- reach-wall-v3
+- shelf-place-v3
+- sweep-into-v3
+- sweep-v3
+- window-open-v3
+- window-close-v3
+agent: sawyer
+demos_per_task:
+  faucet-close-v3: 40
+  hammer-v3: 40
+  handle-press-side-v3: 40
+  handle-press-v3: 40
+  handle-pull-side-v3: 40
+  handle-pull-v3: 40
+  lever-pull-v3: 40
+  pick-place-wall-v3: 40
+  pick-out-of-hole-v3: 40
+  pick-place-v3: 40
+  plate-slide-v3: 40
+  plate-slide-side-v3: 40
+  plate-slide-back-v3: 40
+  plate-slide-back-side-v3: 40
+  peg-insert-side-v3: 40
+  peg-unplug-side-v3: 40
+  soccer-v3: 40
+  stick-push-v3: 40
+  stick-pull-v3: 40
+  push-v3: 40
+  push-wall-v3: 40
+  push-back-v3: 40
+  reach-v3: 40
+  reach-wall-v3: 40
+  shelf-place-v3: 40
+  sweep-into-v3: 40
+  sweep-v3: 40
+  window-open-v3: 40
+  window-close-v3: 40
+demos: data/metaworld
+device: cpu
