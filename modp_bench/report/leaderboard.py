@@ -279,6 +279,17 @@ def paired_differences(
     return out
 
 
+def paired_by_name(
+    by_group: Mapping[str, Mapping[str, Mapping[tuple[str, int], float]]],
+) -> dict[str, dict[str, dict[str, Any]]]:
+    """:func:`paired_differences` of each group (group -> :func:`_run_avgs`), keyed name -> group."""
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    for g, by_method in by_group.items():
+        for name, per in paired_differences(g, by_method).items():
+            out.setdefault(name, {})[g] = per
+    return out
+
+
 def pool_draws(runs: Sequence[RunRecord]) -> dict[str, Any]:
     """Complete runs of one protocol from several split draws, pooled per group and method: the mean over the
     (draw, training seed) runs of each run's held-out average with a run-bootstrap interval, and the paired
@@ -288,14 +299,13 @@ def pool_draws(runs: Sequence[RunRecord]) -> dict[str, Any]:
     out: dict[str, Any] = {"draws": {}, "groups": {}, "paired": {}}
     for r in runs:
         out["draws"].setdefault(r.draw, {})[r.group] = r.split_hash
-    for g in groups:
-        by_method = _run_avgs([r for r in runs if r.group == g])
+    by_group = {g: _run_avgs([r for r in runs if r.group == g]) for g in groups}
+    for g, by_method in by_group.items():
         out["groups"][g] = {
             m: {"estimate": run_bootstrap_mean(list(v.values())), "runs": sorted(v)}
             for m, v in ((m, by_method[m]) for m in method_order(by_method))
         }
-        for name, per in paired_differences(g, by_method).items():
-            out["paired"].setdefault(name, {})[g] = per
+    out["paired"] = paired_by_name(by_group)
     return out
 
 
@@ -383,7 +393,12 @@ def build_leaderboard(runs_root: Path, splits_dir: Path = Path("splits")) -> Lea
     draws = draw_folders(runs_root)
     layered = list(draws) != [""]  # one runs tree per split draw: missing runs are (draw, seed) pairs
     draw_missing: dict[str, list[dict[str, Any]]] = {}
-    for protocol in protocol_order({r.protocol for r in records}):
+    # protocol -> draw -> its sweep records, read once: the missing runs and the sweep summary both use them
+    draw_sweeps = {
+        p: {d: read_sweeps(folder, p) for d, folder in draws.items()}
+        for p in protocol_order({r.protocol for r in records})
+    }
+    for protocol in draw_sweeps:
         prun = [r for r in records if r.protocol == protocol]
         done = [r for r in prun if r.complete]
         by_cohort: dict[tuple[str, str, str], list[RunRecord]] = {}
@@ -462,7 +477,7 @@ def build_leaderboard(runs_root: Path, splits_dir: Path = Path("splits")) -> Lea
                     ob.results[m] = pool_method(m, mruns, ob.cells)
                 apart.append(ob)
         if layered:
-            swept = {d: _swept_groups(read_sweeps(folder, protocol)) for d, folder in draws.items()}
+            swept = {d: _swept_groups(recs) for d, recs in draw_sweeps[protocol].items()}
             draw_missing[protocol] = missing_over_draws(protocol, prun, groups, runs_root, swept)
             for b in blocks:
                 b.expected_methods = {x["method"] for x in draw_missing[protocol] if x["group"] == b.group}
@@ -471,7 +486,7 @@ def build_leaderboard(runs_root: Path, splits_dir: Path = Path("splits")) -> Lea
             "blocks": blocks,
             "ablation": _ablation(blocks),
         }
-    sweeps = {p: [s for folder in draws.values() for s in read_sweeps(folder, p)] for p in protocols}
+    sweeps = {p: [s for recs in draw_sweeps[p].values() for s in recs] for p in protocols}
     sweep_files = {p: [f for d in draws.values() if (f := d / p / "sweeps.jsonl").is_file()] for p in protocols}
     draw_pooled, draw_runs = {}, {}
     for protocol in protocols:
@@ -479,16 +494,11 @@ def build_leaderboard(runs_root: Path, splits_dir: Path = Path("splits")) -> Lea
         if len({r.draw for r in done}) > 1:
             draw_pooled[protocol], draw_runs[protocol] = pool_draws(done), done
     # one split draw: the main tables' methods paired over their training seeds
-    seed_paired = {}
-    for p, info in protocols.items():
-        if p not in draw_pooled:
-            per_group = {b.group: paired_differences(b.group, _run_avgs(b.runs)) for b in info["blocks"]}
-            paired: dict[str, dict[str, Any]] = {}
-            for g, per in per_group.items():
-                for name, x in per.items():
-                    paired.setdefault(name, {})[g] = x
-            if paired:
-                seed_paired[p] = paired
+    seed_paired = {
+        p: paired
+        for p, info in protocols.items()
+        if p not in draw_pooled and (paired := paired_by_name({b.group: _run_avgs(b.runs) for b in info["blocks"]}))
+    }
     return Leaderboard(
         runs_root, protocols, apart, incomplete, sweeps, draw_pooled, draw_missing, draw_runs, sweep_files, seed_paired
     )
