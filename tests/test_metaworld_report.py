@@ -30,7 +30,7 @@ RUNS = "results/metaworld/first-seed/runs"
 # each committed MetaWorld leaderboard, and a figure its terminal summary prints (MoDP's average)
 BOARDS = [
     ("results/metaworld/first-seed/runs", "0.88 [0.85, 0.90]"),
-    ("results/metaworld/runs", "0.84 [0.81, 0.87]"),
+    ("results/metaworld/runs", "0.87 [0.84, 0.90]"),
 ]
 
 
