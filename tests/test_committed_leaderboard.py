@@ -13,10 +13,11 @@ from helpers import run_cli
 
 REPO = Path(__file__).resolve().parents[1]
 RUNS = "results/runs-pitch70"
-#: (runs, out) of every committed grid leaderboard: the canonical one, the informative one over split draws and
-#: the paper-protocol one.
+#: (runs, out) of every committed grid leaderboard: the canonical one of one draw, the canonical one over split
+#: draws, the informative one over split draws and the paper-protocol one.
 BOARDS = (
     (RUNS, "results"),
+    ("results/canonical/runs", "results/canonical"),
     ("results/informative/runs", "results/informative"),
     ("results/paper-protocol/runs", "results/paper-protocol"),
 )
