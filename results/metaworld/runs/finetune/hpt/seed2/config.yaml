@@ -1,0 +1,89 @@
+# Resolved config of `modp-bench run --suite metaworld --method hpt --seed 2 --out results/metaworld/runs --init results/metaworld/pretrain/scratch/hpt/seed0/checkpoint.pt --freeze-trunk` (method file hpt.yaml).
+method: hpt
+policy: hpt
+train_on_test: false
+model_size: default
+train:
+  steps: 2000
+  batch_size: 168
+  batch_per_cell: 0
+  lr: 0.001
+  lr_floor: 1.0e-05
+  warmup_steps: 100
+  weight_decay: 0.0001
+  grad_clip: 1.0
+  log_every: 10
+  val_every: 100
+  ckpt_every: 250
+  seed: 2
+data:
+  val_episodes: 4
+eval:
+  episodes: 30
+  stop_at_success: true
+  max_steps: 500
+profile: quick
+model:
+  d_model: 128
+  n_blocks: 4
+  n_heads: 8
+  n_latents: 4
+  n_input_tokens: 4
+  stem_hidden: 256
+  head_hidden: 256
+  horizon: 8
+  dropout: 0.0
+  smooth_l1_beta: 0.05
+suite: metaworld
+mode: finetune
+seed: 2
+init: results/metaworld/pretrain/scratch/hpt/seed0/checkpoint.pt
+freeze_trunk: true
+tasks:
+- assembly-v3
+- basketball-v3
+- bin-picking-v3
+- box-close-v3
+- button-press-topdown-v3
+- button-press-topdown-wall-v3
+- button-press-v3
+- button-press-wall-v3
+- coffee-button-v3
+- coffee-pull-v3
+- coffee-push-v3
+- dial-turn-v3
+- disassemble-v3
+- door-close-v3
+- door-lock-v3
+- door-open-v3
+- door-unlock-v3
+- drawer-close-v3
+- drawer-open-v3
+- faucet-open-v3
+- hand-insert-v3
+agent: sawyer
+init_digest: 113688411db2f152
+demos_per_task:
+  assembly-v3: 40
+  basketball-v3: 40
+  bin-picking-v3: 40
+  box-close-v3: 40
+  button-press-topdown-v3: 40
+  button-press-topdown-wall-v3: 40
+  button-press-v3: 40
+  button-press-wall-v3: 40
+  coffee-button-v3: 40
+  coffee-pull-v3: 40
+  coffee-push-v3: 40
+  dial-turn-v3: 40
+  disassemble-v3: 40
+  door-close-v3: 40
+  door-lock-v3: 40
+  door-open-v3: 40
+  door-unlock-v3: 40
+  drawer-close-v3: 40
+  drawer-open-v3: 40
+  faucet-open-v3: 40
+  hand-insert-v3: 40
+demos: data/metaworld
+device: cpu
